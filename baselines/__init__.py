@@ -1,0 +1,1 @@
+"""The reference agents of offirl-bench and the building blocks they share."""

@@ -1,0 +1,94 @@
+"""Behaviour cloning on the expert demonstrations only (the paper's BC)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+
+from baselines.common import TorchAgent, sample_rows, to_tensors
+from offirl_bench.data import OfflineData
+from offirl_bench.logger import Logger
+from offirl_bench.nn import SquashedGaussianActor, fused_adam
+
+
+@dataclass
+class BCConfig:
+    """Behaviour cloning hyper-parameters."""
+
+    hidden: int = 256
+    """Units per hidden layer of the actor."""
+    layers: int = 2
+    """Hidden layers of the actor."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    batch_size: int = 256
+    """Expert transitions per update."""
+    updates: int = 20_000
+    """Gradient updates in all."""
+    log_every: int = 500
+    """Updates between metric rows."""
+    checkpoint_every: int = 5_000
+    """Updates between resumable checkpoints."""
+
+    BUDGETS: ClassVar[dict] = {
+        "smoke": {"updates": 60, "hidden": 32, "log_every": 20, "checkpoint_every": 30},
+        "standard": {},
+        "paper": {"hidden": 64, "layers": 3, "lr": 1e-4, "batch_size": 512, "updates": 100_000},
+    }
+
+
+class BC(TorchAgent):
+    """Behaviour cloning: the squashed-Gaussian actor's mean regressed on expert actions."""
+
+    Config = BCConfig
+
+    def build(self, dims: dict) -> None:
+        """The actor, sized from the data."""
+        self.dims = dims
+        self.actor = SquashedGaussianActor(dims["obs_dim"], dims["act_dim"], self.config.hidden, self.config.layers,
+                                           torch.tensor(dims["action_low"]),
+                                           torch.tensor(dims["action_high"])).to(self.device)
+        self.optimiser = fused_adam(self.actor.parameters(), self.config.lr)
+
+    def modules(self) -> dict:
+        """Only the actor is saved."""
+        return {"actor": self.actor}
+
+    def fit(self, data: OfflineData, *, logger: Logger) -> None:
+        """Mean-squared error between the deterministic action and the expert's, on ``D_E``."""
+        generator = self.setup(data)
+        expert = to_tensors(data.expert, self.device, keys=("obs", "action"))
+        start = self._resume(logger, generator)
+        bar = logger.progress(self.config.updates, "BC", initial=start)
+        for update in range(start + 1, self.config.updates + 1):
+            batch = sample_rows(expert, self.config.batch_size, generator)
+            loss = (self.actor.deterministic(batch["obs"]) - batch["action"]).pow(2).mean()
+            self.optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimiser.step()
+            if update % self.config.log_every == 0:
+                logger.log(update, {"bc_loss": loss.item()})
+            if update % self.config.checkpoint_every == 0:
+                logger.save_checkpoint(self._state(update, generator))
+            bar.update(1)
+        bar.close()
+
+    def run_extras(self) -> dict:
+        """The update count."""
+        return {"updates": self.config.updates}
+
+    def _state(self, update: int, generator: torch.Generator) -> dict:
+        return {"update": update, "actor": self.actor.state_dict(), "optimiser": self.optimiser.state_dict(),
+                "generator": generator.get_state(), "torch_rng": torch.get_rng_state()}
+
+    def _resume(self, logger: Logger, generator: torch.Generator) -> int:
+        state = logger.load_checkpoint()
+        if state is None:
+            return 0
+        self.actor.load_state_dict(state["actor"])
+        self.optimiser.load_state_dict(state["optimiser"])
+        generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        return state["update"]

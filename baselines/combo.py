@@ -1,0 +1,317 @@
+"""COMBO (Yu et al. 2021): the conservative model-based offline RL learner, and the true-reward COMBO agent.
+
+The learner is SAC (from :mod:`offirl_bench.sac`) on batches mixing real
+transitions of ``D`` with short policy rollouts in the learned dynamics
+ensemble, plus the CQL(H)-style conservative term on model states. Its reward
+is computed when a batch is drawn, from whatever reward function the agent
+hands it: the true reward for COMBO, ``-cost`` for the IRL agents built on it
+(:class:`ModelBasedAgent`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, ClassVar
+
+import torch
+
+from baselines.common import TorchAgent, sample_rows
+from baselines.dynamics import DynamicsConfig, cached_dynamics, rollout_error
+from baselines.termination import termination_fn
+from offirl_bench.data import OfflineData, Transitions
+from offirl_bench.logger import Logger
+from offirl_bench.sac import SAC, SACConfig
+
+RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+BETA_BY_ENV = {"Hopper": 5.0, "Ant": 5.0, "HalfCheetah": 1.0}
+
+
+@dataclass
+class ComboConfig:
+    """The COMBO learner and its dynamics ensemble (shared by COMBO, ORIL, TGR and CAMERON)."""
+
+    hidden: int = 64
+    """Units per hidden layer of the actor and critics (paper: 64)."""
+    layers: int = 3
+    """Hidden layers of the actor and critics (paper: 3)."""
+    lr: float = 1e-4
+    """Learning rate of actor, critics and temperature (paper: 1e-4)."""
+    batch_size: int = 512
+    """Transitions per critic batch (paper: 512)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    real_fraction: float = 0.5
+    """Fraction ``f`` of each batch drawn from the data; the rest from model rollouts."""
+    beta: float = -1.0
+    """Weight of the conservative term; negative means the paper's value for the environment (5 Hopper/Ant, 1 HalfCheetah)."""
+    cql_samples: int = 10
+    """Sampled actions per state for each of the three sets in the conservative logsumexp."""
+    rollout_horizon: int = 5
+    """Steps of each model rollout."""
+    rollout_batch: int = 2_000
+    """Model rollouts started each round."""
+    rollout_every: int = 250
+    """Learner updates between rollout rounds."""
+    rollout_retain: int = 5
+    """Rounds of rollouts kept in the model buffer."""
+    updates: int = 40_000
+    """Learner updates in all."""
+    log_every: int = 500
+    """Updates between metric rows."""
+    checkpoint_every: int = 5_000
+    """Updates between resumable checkpoints."""
+    model_members: int = 7
+    """Dynamics ensemble members."""
+    model_elites: int = 5
+    """Members kept as elites."""
+    model_hidden: int = 200
+    """Units per hidden layer of each member."""
+    model_layers: int = 4
+    """Hidden layers of each member."""
+    model_updates_per_epoch: int = 1_000
+    """Ensemble updates between holdout evaluations."""
+    model_max_epochs: int = 20
+    """Upper bound on ensemble epochs (early stopping usually ends sooner)."""
+    model_patience: int = 5
+    """Epochs without a 1% holdout improvement before stopping."""
+    model_error_starts: int = 100
+    """Start states of the 5-step model-error check against the real simulator (0 skips it)."""
+
+    BUDGETS: ClassVar[dict] = {
+        "smoke": {"hidden": 16, "layers": 2, "batch_size": 64, "cql_samples": 2, "rollout_batch": 32,
+                  "rollout_every": 10, "updates": 30, "log_every": 10, "checkpoint_every": 15, "model_members": 3,
+                  "model_elites": 2, "model_hidden": 16, "model_layers": 2, "model_updates_per_epoch": 10,
+                  "model_max_epochs": 2, "model_error_starts": 5},
+        "standard": {},
+        "paper": {"updates": 750_000, "model_max_epochs": 200, "rollout_batch": 50_000, "rollout_every": 1_000},
+    }
+
+    def dynamics(self) -> DynamicsConfig:
+        """The ensemble's own config."""
+        return DynamicsConfig(members=self.model_members, elites=self.model_elites, hidden=self.model_hidden,
+                              layers=self.model_layers, updates_per_epoch=self.model_updates_per_epoch,
+                              max_epochs=self.model_max_epochs, patience=self.model_patience)
+
+
+class ModelBuffer:
+    """A ring buffer of model transitions, resident on the device."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device: torch.device):
+        self.capacity, self.size, self.pointer = capacity, 0, 0
+        self.data = {"obs": torch.zeros(capacity, obs_dim, device=device),
+                     "action": torch.zeros(capacity, act_dim, device=device),
+                     "next_obs": torch.zeros(capacity, obs_dim, device=device),
+                     "done": torch.zeros(capacity, device=device),
+                     "true_reward": torch.zeros(capacity, device=device)}
+
+    def add(self, rows: dict[str, torch.Tensor]) -> None:
+        """Append rows, overwriting the oldest once full."""
+        n = len(rows["obs"])
+        idx = (self.pointer + torch.arange(n, device=rows["obs"].device)) % self.capacity
+        for key, value in rows.items():
+            self.data[key][idx] = value
+        self.pointer = (self.pointer + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """A uniform batch of the stored rows."""
+        return sample_rows({k: v[: self.size] for k, v in self.data.items()}, batch_size, generator)
+
+    def state(self) -> dict:
+        """The buffer, for a checkpoint."""
+        return {"size": self.size, "pointer": self.pointer, **{k: v.cpu() for k, v in self.data.items()}}
+
+    def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` returned."""
+        self.size, self.pointer = state["size"], state["pointer"]
+        for key in self.data:
+            self.data[key].copy_(state[key])
+
+
+class ComboLearner:
+    """SAC on mixed real and model batches with COMBO's conservative critic term."""
+
+    def __init__(self, config: ComboConfig, real: Transitions, dynamics, env_id: str, action_low, action_high,
+                 generator: torch.Generator, device: torch.device):
+        self.config, self.dynamics, self.generator, self.device = config, dynamics, generator, device
+        obs_dim, act_dim = real.obs.shape[1], real.action.shape[1]
+        sac_config = SACConfig(hidden=config.hidden, layers=config.layers, actor_lr=config.lr, critic_lr=config.lr,
+                               alpha_lr=config.lr, gamma=config.gamma)
+        self.sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high)).to(device)
+        self.real = {"obs": torch.as_tensor(real.obs, device=device),
+                     "action": torch.as_tensor(real.action, device=device),
+                     "next_obs": torch.as_tensor(real.next_obs, device=device),
+                     "done": torch.as_tensor(real.terminated, dtype=torch.float32, device=device)}
+        if real.reward is not None:
+            self.real["true_reward"] = torch.as_tensor(real.reward, device=device)
+        capacity = config.rollout_batch * config.rollout_horizon * config.rollout_retain
+        self.model_buffer = ModelBuffer(capacity, obs_dim, act_dim, device)
+        self.terminated = termination_fn(env_id)
+        self.beta = config.beta if config.beta >= 0 else BETA_BY_ENV.get(env_id.split("-")[0], 5.0)
+        low, high = torch.as_tensor(action_low, device=device), torch.as_tensor(action_high, device=device)
+        self.action_low, self.action_range = low, high - low
+        self.uniform_log_density = -torch.log(high - low).sum()
+        self.updates = 0
+
+    @torch.no_grad()
+    def rollout(self, starts: torch.Tensor | None = None, horizon: int | None = None) -> dict[str, torch.Tensor]:
+        """Roll the current policy out in the model from ``starts`` (default: random states of ``D``);
+        the transitions go into the model buffer and are returned."""
+        if starts is None:
+            idx = torch.randint(len(self.real["obs"]), (self.config.rollout_batch,), generator=self.generator,
+                                device=self.device)
+            starts = self.real["obs"][idx]
+        obs, rows = starts, []
+        for _ in range(horizon or self.config.rollout_horizon):
+            action, _ = self.sac.actor.sample(obs)
+            next_obs, reward = self.dynamics.step(obs, action, self.generator)
+            done = self.terminated(next_obs)
+            rows.append({"obs": obs, "action": action, "next_obs": next_obs, "done": done.float(),
+                         "true_reward": reward if reward is not None else torch.zeros(len(obs), device=self.device)})
+            obs = next_obs[~done]
+            if len(obs) == 0:
+                break
+        merged = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
+        self.model_buffer.add(merged)
+        return merged
+
+    def update(self, reward_fn: RewardFn) -> dict[str, torch.Tensor]:
+        """One learner update; rolls out first when a round is due."""
+        if self.updates % self.config.rollout_every == 0:
+            self.rollout()
+        n_real = int(round(self.config.batch_size * self.config.real_fraction))
+        real = sample_rows(self.real, n_real, self.generator)
+        fake = self.model_buffer.sample(self.config.batch_size - n_real, self.generator)
+        batch = {k: torch.cat([real[k], fake[k]]) for k in ("obs", "action", "next_obs", "done")}
+        if "true_reward" in real:
+            batch["true_reward"] = torch.cat([real["true_reward"], fake["true_reward"]])
+        batch["reward"] = reward_fn(batch)
+        self._n_real = n_real
+        self.updates += 1
+        return self.sac.update(batch, critic_regulariser=self.conservative_term)
+
+    def conservative_term(self, sac: SAC, batch: dict, q: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """``beta * (logsumexp_a Q(s_model, a) - mean Q(s, a)_data)`` per critic, summed (CQL(H))."""
+        n, samples = self._n_real, self.config.cql_samples
+        model_obs, model_next = batch["obs"][n:], batch["next_obs"][n:]
+        m = len(model_obs)
+        obs_rep = model_obs.repeat_interleave(samples, 0)
+        next_rep = model_next.repeat_interleave(samples, 0)
+        with torch.no_grad():
+            uniform = self.action_low + self.action_range * torch.rand(
+                (m * samples, self.action_range.shape[0]), generator=self.generator, device=self.device)
+            pi_now, logp_now = sac.actor.sample(obs_rep)
+            pi_next, logp_next = sac.actor.sample(next_rep)
+        states = torch.cat([obs_rep, obs_rep, obs_rep])
+        actions = torch.cat([uniform, pi_now, pi_next])
+        q_all = sac.q_values(states, actions).view(2, 3, m, samples)
+        log_density = torch.stack([self.uniform_log_density.expand(m * samples), logp_now, logp_next]).view(1, 3, m, samples)
+        corrected = (q_all - log_density).permute(0, 2, 1, 3).reshape(2, m, 3 * samples)
+        pushed_up = torch.logsumexp(corrected, dim=-1).mean(-1)
+        pushed_down = q[:, :n].mean(-1)
+        gap = pushed_up - pushed_down
+        return self.beta * gap.sum(), {"cql_gap": gap.detach().mean()}
+
+    def state(self) -> dict:
+        """Everything needed to resume the learner."""
+        return {"sac": self.sac.state_dict(), "optim": self.sac.optimiser_state(), "buffer": self.model_buffer.state(),
+                "generator": self.generator.get_state(), "updates": self.updates}
+
+    def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` returned."""
+        self.sac.load_state_dict(state["sac"])
+        self.sac.load_optimiser_state(state["optim"])
+        self.model_buffer.load_state(state["buffer"])
+        self.generator.set_state(state["generator"])
+        self.updates = state["updates"]
+
+
+class ModelBasedAgent(TorchAgent):
+    """An agent trained by the COMBO learner on a shared dynamics ensemble; subclasses supply the reward.
+
+    A subclass sets ``uses_true_reward`` and implements :meth:`prepare_reward`
+    (learn a cost, or nothing) and :meth:`reward`; :meth:`train_policy` runs the
+    learner and checkpoints, so a killed run resumes where it stopped.
+    """
+
+    Config = ComboConfig
+    dynamics_with_reward = False
+
+    def build(self, dims: dict) -> None:
+        """The actor is the learner's; a loaded agent gets an actor of the same shape."""
+        self.dims = dims
+        sac_config = SACConfig(hidden=self.config.hidden, layers=self.config.layers)
+        self._sac = SAC(dims["obs_dim"], dims["act_dim"], sac_config, torch.tensor(dims["action_low"]),
+                        torch.tensor(dims["action_high"])).to(self.device)
+
+    def modules(self) -> dict:
+        """The actor."""
+        return {"actor": self._sac.actor}
+
+    def fit(self, data: OfflineData, *, logger: Logger) -> None:
+        """Dynamics (cached), the reward, then the conservative learner."""
+        generator = self.setup(data)
+        everything = data.all()
+        started = time.perf_counter()
+        self.model, self.model_report = cached_dynamics(
+            everything, data.env_id, self.config.dynamics(), self.dynamics_with_reward, self.seed, self.device,
+            use_cache=logger.use_cache, logger=logger)
+        if self.config.model_error_starts > 0:
+            self.model_report["rollout_error"] = rollout_error(self.model, everything, data.env_id,
+                                                               starts=self.config.model_error_starts, seed=self.seed)
+        self.model_report["wall_s"] = time.perf_counter() - started
+        self.learner = ComboLearner(self.config, everything, self.model, data.env_id, data.action_low,
+                                    data.action_high, generator, self.device)
+        self._sac = self.learner.sac
+        checkpoint = logger.load_checkpoint()
+        self.prepare_reward(data, logger, checkpoint)
+        if checkpoint is not None:
+            self.learner.load_state(checkpoint["learner"])
+            torch.set_rng_state(checkpoint["torch_rng"])
+        self.train_policy(logger)
+
+    def prepare_reward(self, data: OfflineData, logger: Logger, checkpoint: dict | None) -> None:
+        """Learn what :meth:`reward` needs (restored from ``checkpoint`` when resuming)."""
+
+    def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The learner's reward for a batch."""
+        raise NotImplementedError
+
+    def checkpoint_extras(self) -> dict:
+        """What a subclass adds to each checkpoint (its cost network, say)."""
+        return {}
+
+    def train_policy(self, logger: Logger) -> None:
+        """Run the learner to ``config.updates``, logging and checkpointing along the way."""
+        bar = logger.progress(self.config.updates, type(self).__name__, initial=self.learner.updates)
+        while self.learner.updates < self.config.updates:
+            metrics = self.learner.update(self.reward)
+            step = self.learner.updates
+            if step % self.config.log_every == 0:
+                logger.log(step, {k: v.item() for k, v in metrics.items()})
+            if step % self.config.checkpoint_every == 0:
+                self.save_checkpoint(logger)
+            bar.update(1)
+        bar.close()
+
+    def save_checkpoint(self, logger: Logger) -> None:
+        """Write the learner's and the subclass's state."""
+        logger.save_checkpoint({"learner": self.learner.state(), "torch_rng": torch.get_rng_state(),
+                                **self.checkpoint_extras()})
+
+    def run_extras(self) -> dict:
+        """Update counts and the dynamics ensemble's quality."""
+        return {"updates": self.learner.updates, "dynamics": self.model_report, "beta": self.learner.beta}
+
+
+class COMBO(ModelBasedAgent):
+    """COMBO with the true reward: the upper bound (it sees rewards, unlike the IRL agents)."""
+
+    uses_true_reward = True
+    dynamics_with_reward = True
+
+    def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Dataset rewards on real rows, the model's reward head on model rows."""
+        return batch["true_reward"]
+

@@ -1,0 +1,98 @@
+"""What the reference agents share: seeding, devices, batched acting, saving and loading."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from offirl_bench.data import OfflineData
+from offirl_bench.errors import UserError
+from offirl_bench.nn import resolve_device
+
+
+class TorchAgent:
+    """Base of the reference agents: a config, a seed, a device, and named torch modules.
+
+    A subclass defines ``Config``, builds its networks in :meth:`build` from the
+    data's dimensions, and lists what to save in :meth:`modules`.
+    """
+
+    Config: type
+    uses_true_reward = False
+
+    def __init__(self, config, *, seed: int = 0, device: str = "cpu"):
+        self.config = config
+        self.seed = seed
+        self.device = resolve_device(device)
+        self.dims: dict | None = None
+
+    def build(self, dims: dict) -> None:
+        """Create the networks for observations and actions of the given sizes."""
+        raise NotImplementedError
+
+    def modules(self) -> dict[str, nn.Module]:
+        """The modules whose weights make up a saved agent."""
+        raise NotImplementedError
+
+    def run_extras(self) -> dict:
+        """Facts of the training run for the run record (update counts, model quality)."""
+        return {}
+
+    def policy(self) -> nn.Module:
+        """The actor whose deterministic action :meth:`act` returns."""
+        return self.modules()["actor"]
+
+    def setup(self, data: OfflineData) -> torch.Generator:
+        """Seed everything, build the networks for ``data``, and return the batch-sampling generator."""
+        torch.manual_seed(self.seed)
+        np.random.seed(self.seed)
+        self.build(data_dims(data))
+        return torch.Generator(device=self.device).manual_seed(self.seed)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actions for a batch of observations."""
+        if self.dims is None:
+            raise RuntimeError("act() before fit() or load()")
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        return self.policy().deterministic(obs_t).cpu().numpy()
+
+    def save(self, path: Path) -> None:
+        """Write the config, the data dimensions and every module's weights."""
+        torch.save({"config": dataclasses.asdict(self.config), "dims": self.dims, "seed": self.seed,
+                    "modules": {k: m.state_dict() for k, m in self.modules().items()}}, path)
+
+    @classmethod
+    def load(cls, path: Path, device: str = "cpu") -> "TorchAgent":
+        """Read an agent written by :meth:`save` (``weights_only``, so no code runs on load)."""
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+            agent = cls(cls.Config(**blob["config"]), seed=blob["seed"], device=device)
+            agent.build(blob["dims"])
+            for name, module in agent.modules().items():
+                module.load_state_dict(blob["modules"][name])
+        except Exception as exc:  # noqa: BLE001 - unreadable or mismatched, one message
+            raise UserError(f"cannot load agent checkpoint {path}: {type(exc).__name__}: {exc}") from exc
+        return agent
+
+
+def data_dims(data: OfflineData) -> dict:
+    """The sizes and action bounds the networks are built for."""
+    return {"obs_dim": data.obs_dim, "act_dim": data.act_dim, "action_low": data.action_low.tolist(),
+            "action_high": data.action_high.tolist()}
+
+
+def to_tensors(transitions, device: torch.device, keys=("obs", "action", "next_obs")) -> dict[str, torch.Tensor]:
+    """Chosen arrays of a :class:`~offirl_bench.data.Transitions` as resident float tensors."""
+    return {k: torch.as_tensor(np.asarray(getattr(transitions, k), dtype=np.float32), device=device) for k in keys}
+
+
+def sample_rows(tensors: dict[str, torch.Tensor], batch_size: int, generator: torch.Generator) -> dict:
+    """A uniform batch of rows, the same rows from every tensor."""
+    size = len(next(iter(tensors.values())))
+    idx = torch.randint(size, (batch_size,), generator=generator, device=generator.device)
+    return {k: v[idx] for k, v in tensors.items()}

@@ -1,0 +1,247 @@
+"""The dynamics ensemble every model-based agent shares (MOPO's recipe).
+
+Seven Gaussian members, four hidden layers of 200 Swish units, all one batched
+layer; trained by Gaussian negative log-likelihood on ``(s, a) -> (s' - s[, r])``
+with standardised inputs, log-variance soft-clamped between learnable bounds,
+weight decay rising by layer, a holdout split, early stopping when no member
+improves by 1% for 5 epochs, and the 5 members with the lowest holdout error
+kept as elites. A trained ensemble is cached by (data, seed, config).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from baselines.termination import termination_fn
+from offirl_bench.data import Transitions
+from offirl_bench.nn import EnsembleLinear, fused_adam
+
+WEIGHT_DECAYS = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
+
+
+@dataclass
+class DynamicsConfig:
+    """Hyper-parameters of the dynamics ensemble and its training."""
+
+    members: int = 7
+    elites: int = 5
+    hidden: int = 200
+    layers: int = 4
+    lr: float = 1e-3
+    batch_size: int = 256
+    holdout: int = 1000
+    updates_per_epoch: int = 1000
+    max_epochs: int = 100
+    patience: int = 5
+
+
+class DynamicsEnsemble(nn.Module):
+    """Gaussian MLP ensemble predicting ``(s' - s, r)`` (or ``s' - s`` alone) from ``(s, a)``."""
+
+    def __init__(self, obs_dim: int, act_dim: int, config: DynamicsConfig, with_reward: bool):
+        super().__init__()
+        self.obs_dim, self.act_dim, self.with_reward, self.config = obs_dim, act_dim, with_reward, config
+        self.out_dim = obs_dim + int(with_reward)
+        sizes = [obs_dim + act_dim] + [config.hidden] * config.layers
+        self.hidden = nn.ModuleList(EnsembleLinear(config.members, a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.head = EnsembleLinear(config.members, sizes[-1], 2 * self.out_dim)
+        self.max_logvar = nn.Parameter(torch.full((1, 1, self.out_dim), 0.5))
+        self.min_logvar = nn.Parameter(torch.full((1, 1, self.out_dim), -10.0))
+        self.register_buffer("input_mean", torch.zeros(obs_dim + act_dim))
+        self.register_buffer("input_std", torch.ones(obs_dim + act_dim))
+        self.register_buffer("elite_index", torch.arange(config.elites))
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and soft-clamped log-variance, ``(members, batch, out_dim)``; inputs ``(batch, .)`` or ``(members, batch, .)``."""
+        x = (torch.cat([obs, action], -1) - self.input_mean) / self.input_std
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.config.members, -1, -1)
+        for layer in self.hidden:
+            x = F.silu(layer(x))
+        mean, logvar = self.head(x).chunk(2, dim=-1)
+        logvar = self.max_logvar - F.softplus(self.max_logvar - logvar)
+        logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
+        return mean, logvar
+
+    def loss(self, obs, action, target) -> torch.Tensor:
+        """Gaussian NLL summed over members, plus the log-variance bound term and layer-wise weight decay."""
+        mean, logvar = self(obs, action)
+        nll = (((mean - target) ** 2) * torch.exp(-logvar) + logvar).mean(dim=(1, 2)).sum()
+        bounds = 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
+        decay = sum(wd * layer.weight.pow(2).sum() / 2
+                    for wd, layer in zip(WEIGHT_DECAYS, [*self.hidden, self.head]))
+        return nll + bounds + decay
+
+    @torch.no_grad()
+    def step(self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None):
+        """One model step: each row uses one elite drawn at random and a sample of its Gaussian.
+
+        Returns ``(next_obs, reward or None)``.
+        """
+        mean, logvar = self(obs, action)
+        noise = torch.randn(mean.shape, generator=generator, device=mean.device)
+        sample = mean + noise * (0.5 * logvar).exp()
+        pick = self.elite_index[torch.randint(len(self.elite_index), (len(obs),), generator=generator,
+                                              device=obs.device)]
+        chosen = sample[pick, torch.arange(len(obs), device=obs.device)]
+        next_obs = obs + chosen[:, : self.obs_dim]
+        return next_obs, (chosen[:, self.obs_dim] if self.with_reward else None)
+
+    @torch.no_grad()
+    def mean_step(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The elites' mean prediction of the next observation (for measuring model error)."""
+        mean, _ = self(obs, action)
+        return obs + mean[self.elite_index, :, : self.obs_dim].mean(0)
+
+
+def _targets(data: Transitions, with_reward: bool) -> np.ndarray:
+    delta = data.next_obs - data.obs
+    return np.concatenate([delta, data.reward[:, None]], 1) if with_reward else delta
+
+
+def train_dynamics(data: Transitions, config: DynamicsConfig, with_reward: bool, seed: int,
+                   device: torch.device, progress=None) -> tuple[DynamicsEnsemble, dict]:
+    """Train an ensemble on ``data``; returns it and its training report (holdout MSE, epochs, updates)."""
+    generator = torch.Generator(device=device).manual_seed(seed)
+    torch.manual_seed(seed)
+    obs = torch.as_tensor(data.obs, device=device)
+    action = torch.as_tensor(data.action, device=device)
+    target = torch.as_tensor(_targets(data, with_reward), dtype=torch.float32, device=device)
+    perm = torch.randperm(len(obs), generator=generator, device=device)
+    holdout, train = perm[: min(config.holdout, len(obs) // 5)], perm[min(config.holdout, len(obs) // 5):]
+    model = DynamicsEnsemble(obs.shape[1], action.shape[1], config, with_reward).to(device)
+    inputs = torch.cat([obs[train], action[train]], -1)
+    model.input_mean.copy_(inputs.mean(0))
+    model.input_std.copy_(inputs.std(0).clamp_min(1e-6))
+    optimiser = fused_adam(model.parameters(), config.lr)
+    best = torch.full((config.members,), float("inf"), device=device)
+    best_state = {k: v.clone() for k, v in model.state_dict().items()}
+    stale, epoch, started = 0, 0, time.perf_counter()
+    for epoch in range(1, config.max_epochs + 1):
+        for _ in range(config.updates_per_epoch):
+            idx = train[torch.randint(len(train), (config.members, config.batch_size), generator=generator,
+                                      device=device)]
+            loss = model.loss(obs[idx], action[idx], target[idx])
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            if progress is not None:
+                progress.update(1)
+        errors = holdout_mse(model, obs[holdout], action[holdout], target[holdout])
+        improved = errors < best * 0.99
+        if improved.any():
+            _keep_members(best_state, model.state_dict(), improved)
+            best = torch.where(improved, errors, best)
+            stale = 0
+        else:
+            stale += 1
+        if stale >= config.patience:
+            break
+    model.load_state_dict(best_state)
+    model.elite_index.copy_(torch.argsort(best)[: config.elites])
+    report = {"holdout_mse": float(best[model.elite_index].mean()), "holdout_mse_members": best.tolist(),
+              "epochs": epoch, "updates": epoch * config.updates_per_epoch, "train_s": time.perf_counter() - started,
+              "early_stopped": stale >= config.patience}
+    return model, report
+
+
+@torch.no_grad()
+def holdout_mse(model: DynamicsEnsemble, obs, action, target) -> torch.Tensor:
+    """Each member's mean squared error of its mean prediction, shape ``(members,)``."""
+    mean, _ = model(obs, action)
+    return ((mean - target) ** 2).mean(dim=(1, 2))
+
+
+def _keep_members(best_state: dict, current: dict, improved: torch.Tensor) -> None:
+    """Copy the improved members' slices (leading member axis) into the best snapshot."""
+    for name, value in current.items():
+        if value.dim() >= 1 and value.shape[0] == len(improved) and name not in ("input_mean", "input_std"):
+            best_state[name][improved] = value[improved]
+        elif name in ("max_logvar", "min_logvar", "input_mean", "input_std"):
+            best_state[name].copy_(value)
+
+
+def data_fingerprint(data: Transitions) -> str:
+    """SHA-256 of the transitions a model is trained on."""
+    digest = hashlib.sha256()
+    for array in (data.obs, data.action, data.next_obs):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    if data.reward is not None:
+        digest.update(np.ascontiguousarray(data.reward).tobytes())
+    return digest.hexdigest()
+
+
+def cache_dir() -> Path:
+    """``$OFFIRL_BENCH_CACHE/dynamics``, by default under ``~/.cache/offirl-bench``."""
+    root = os.environ.get("OFFIRL_BENCH_CACHE", str(Path.home() / ".cache" / "offirl-bench"))
+    return Path(root) / "dynamics"
+
+
+def cached_dynamics(data: Transitions, env_id: str, config: DynamicsConfig, with_reward: bool, seed: int,
+                    device: torch.device, use_cache: bool = True, logger=None) -> tuple[DynamicsEnsemble, dict]:
+    """The trained ensemble for (data, seed, config), from the cache when there, trained and cached otherwise."""
+    key = hashlib.sha256(json.dumps({"data": data_fingerprint(data), "config": dataclasses.asdict(config),
+                                     "reward": with_reward, "seed": seed}, sort_keys=True).encode()).hexdigest()[:20]
+    path = cache_dir() / f"{env_id}-{key}.pt"
+    if use_cache and path.exists():
+        try:
+            blob = torch.load(path, map_location=device, weights_only=True)
+            model = DynamicsEnsemble(data.obs.shape[1], data.action.shape[1], config, with_reward).to(device)
+            model.load_state_dict(blob["state"])
+            return model, {**blob["report"], "cached": True}
+        except Exception:  # noqa: BLE001 - an unreadable cache entry is simply retrained
+            pass
+    total = config.max_epochs * config.updates_per_epoch
+    bar = logger.progress(total, "dynamics ensemble") if logger is not None else None
+    model, report = train_dynamics(data, config, with_reward, seed, device, bar)
+    if bar is not None:
+        bar.close()
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save({"state": model.state_dict(), "report": report}, tmp)
+        os.replace(tmp, path)
+    return model, {**report, "cached": False}
+
+
+def rollout_error(model: DynamicsEnsemble, data: Transitions, env_id: str, horizon: int = 5, starts: int = 100,
+                  seed: int = 0) -> dict:
+    """Mean squared error of ``horizon``-step open-loop model rollouts against the real simulator.
+
+    Start states and action sequences come from the data (episodes with at
+    least ``horizon`` steps left); the model uses its elites' mean prediction.
+    """
+    from offirl_bench.mujoco_state import real_rollouts
+
+    rng = np.random.default_rng(seed)
+    same_episode = np.ones(len(data), dtype=bool)
+    for k in range(1, horizon):
+        shifted = np.roll(data.episode_id, -k)
+        same_episode &= shifted == data.episode_id
+    same_episode[-horizon:] = False
+    candidates = np.flatnonzero(same_episode & ~data.terminated)
+    picked = rng.choice(candidates, min(starts, len(candidates)), replace=False)
+    actions = np.stack([data.action[picked + k] for k in range(horizon)], 1)
+    real = real_rollouts(env_id, data.obs[picked].astype(np.float64), actions)
+    device = model.input_mean.device
+    obs = torch.as_tensor(data.obs[picked], device=device)
+    done = torch.zeros(len(obs), dtype=torch.bool, device=device)
+    predicted = []
+    terminated = termination_fn(env_id)
+    for k in range(horizon):
+        obs = torch.where(done[:, None], obs, model.mean_step(obs, torch.as_tensor(actions[:, k], device=device)))
+        done |= terminated(obs)
+        predicted.append(obs.cpu().numpy())
+    errors = ((np.stack(predicted, 1) - real) ** 2).mean(axis=(0, 2))
+    return {"mse_by_step": errors.tolist(), "mse_5_step": float(errors[-1]), "starts": int(len(picked))}

@@ -1,0 +1,131 @@
+"""The Agent interface and how an agent name is resolved to a class.
+
+An agent is one class with a ``Config`` dataclass (see :mod:`offirl_bench.config`):
+
+.. code-block:: python
+
+    class MyAgent:
+        Config = MyConfig                 # a dataclass with BUDGETS
+        uses_true_reward = False          # True only for upper bounds such as COMBO
+        def __init__(self, config, *, seed, device): ...
+        def fit(self, data, *, logger): ...
+        def act(self, obs): ...           # a batch of observations in, a batch of actions out
+        def save(self, path): ...
+        @classmethod
+        def load(cls, path, device="cpu"): ...
+
+IRL agents also define ``cost(obs, action) -> np.ndarray``. Names resolve
+through the ``offirl_bench.agents`` entry points, then as ``module:Class`` or
+``path/to/file.py:Class``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import importlib.util
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+from offirl_bench.errors import UserError
+
+if TYPE_CHECKING:
+    from offirl_bench.data import OfflineData
+    from offirl_bench.logger import Logger
+
+REQUIRED_METHODS = ("fit", "act", "save", "load")
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the suite asks of every agent."""
+
+    def fit(self, data: "OfflineData", *, logger: "Logger") -> None:
+        """Train offline on ``data``, reporting through ``logger`` and checkpointing with it."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actions for a batch of observations."""
+
+    def save(self, path: Path) -> None:
+        """Write the trained agent to ``path``."""
+
+    @classmethod
+    def load(cls, path: Path, device: str = "cpu") -> "Agent":
+        """Read an agent written by :meth:`save`."""
+
+
+def registered_agents() -> dict[str, object]:
+    """The ``offirl_bench.agents`` entry points, by name."""
+    return {entry.name: entry for entry in entry_points(group="offirl_bench.agents")}
+
+
+def resolve_agent(spec: str) -> type:
+    """An agent class from an entry-point name, ``module:Class`` or ``path/to/file.py:Class``."""
+    agents = registered_agents()
+    if spec in agents:
+        cls = agents[spec].load()
+    elif ":" in spec:
+        cls = _load_by_path(spec)
+    else:
+        close = difflib.get_close_matches(spec, list(agents), n=3)
+        hint = f"; did you mean {' or '.join(close)}?" if close else f"; registered agents: {', '.join(sorted(agents))}"
+        raise UserError(f"unknown agent {spec!r}{hint} (a custom agent is given as module:Class or file.py:Class)")
+    check_agent_class(cls, spec)
+    return cls
+
+
+def _load_by_path(spec: str) -> type:
+    target, _, class_name = spec.rpartition(":")
+    if target.endswith(".py"):
+        module = _import_file(Path(target))
+    else:
+        try:
+            module = importlib.import_module(target)
+        except ImportError as exc:
+            raise UserError(f"cannot import agent module {target!r}: {exc}") from exc
+    if not hasattr(module, class_name):
+        raise UserError(f"{target} has no class {class_name!r}")
+    return getattr(module, class_name)
+
+
+def _import_file(path: Path):
+    if not path.is_file():
+        raise UserError(f"agent file {path} does not exist")
+    name = f"offirl_user_agent_{path.stem}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # noqa: BLE001 - the user's file failed to import, for whatever reason
+        raise UserError(f"cannot import agent file {path}: {type(exc).__name__}: {exc}") from exc
+    return module
+
+
+def check_agent_class(cls, spec: str) -> None:
+    """Reject anything that is not an agent class, with a line saying what is missing."""
+    if not isinstance(cls, type):
+        raise UserError(f"{spec} is not a class")
+    missing = [m for m in REQUIRED_METHODS if not callable(getattr(cls, m, None))]
+    if missing or not hasattr(cls, "Config"):
+        what = ", ".join(missing + ([] if hasattr(cls, "Config") else ["Config"]))
+        raise UserError(f"{spec} is not an agent: it lacks {what}")
+
+
+def uses_true_reward(cls: type) -> bool:
+    """Whether an agent class declares that it uses the true reward (only then is it handed rewards)."""
+    return getattr(cls, "uses_true_reward", False) is True
+
+
+def agent_description(cls: type) -> str:
+    """The first line of an agent class's docstring."""
+    return (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+
+
+def has_cost(agent: object) -> bool:
+    """Whether an agent exposes a learned cost ``cost(obs, action)``."""
+    return callable(getattr(agent, "cost", None))

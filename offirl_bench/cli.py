@@ -1,0 +1,249 @@
+"""The ``offirl-bench`` command line. It calls the library; the library never calls it."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from offirl_bench.errors import UserError
+from offirl_bench.results import DEFAULT_RESULTS_DIR
+from offirl_bench.tasks import ENVIRONMENTS
+
+POLICY_WORKDIR = Path.home() / ".cache" / "offirl-bench" / "policies"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; a user error prints one line and returns 2."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args) or 0
+    except UserError as exc:
+        print(f"offirl-bench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("offirl-bench: interrupted; checkpoints and finished run records are kept "
+              "(continue with --resume)", file=sys.stderr)
+        return 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand."""
+    parser = argparse.ArgumentParser(prog="offirl-bench", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    commands.add_parser("tasks", help="list the registered tasks").set_defaults(func=cmd_tasks)
+    agents = commands.add_parser("agents", help="list the registered agents")
+    agents.add_argument("--show", metavar="AGENT", help="print one agent's config fields and budgets")
+    agents.set_defaults(func=cmd_agents)
+    _add_eval(commands)
+    _add_leaderboard(commands)
+    _add_datasets(commands)
+    return parser
+
+
+def _add_eval(commands) -> None:
+    p = commands.add_parser("eval", help="train an agent offline on a task and evaluate it")
+    p.add_argument("--agent", required=True, help="entry-point name, module:Class or path/to/file.py:Class")
+    p.add_argument("--task", required=True)
+    p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (one run record each)")
+    p.add_argument("--budget", default="standard", help="smoke, standard or paper")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one config field (repeatable)")
+    p.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, help="results folder")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--resume", action="store_true", help="continue a killed run from its last checkpoint")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run record")
+    p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")
+    p.add_argument("--no-cache", action="store_true", help="retrain cached artefacts (the dynamics ensemble)")
+    _add_threads(p)
+    p.set_defaults(func=cmd_eval)
+
+
+def _add_leaderboard(commands) -> None:
+    p = commands.add_parser("leaderboard", help="regenerate LEADERBOARD.md and figures from run records")
+    p.add_argument("--results", type=Path, default=DEFAULT_RESULTS_DIR)
+    p.add_argument("--out", type=Path, default=Path("leaderboard"))
+    p.set_defaults(func=cmd_leaderboard)
+
+
+def _add_datasets(commands) -> None:
+    p = commands.add_parser("datasets", help="build, list and verify the suite's datasets")
+    sub = p.add_subparsers(dest="datasets_command", required=True)
+    build = sub.add_parser("build", help="build datasets from the recipes in datasets/")
+    build.add_argument("--env", default="all", choices=["all", *ENVIRONMENTS])
+    build.add_argument("--kind", action="append", choices=["expert", "medium", "random"],
+                       help="only these kinds (repeatable)")
+    build.add_argument("--steps", type=int, help="build smaller copies of at most this many transitions")
+    build.add_argument("--force", action="store_true", help="rebuild datasets that already exist")
+    build.set_defaults(func=cmd_datasets_build)
+    sub.add_parser("list", help="list the suite's datasets and whether they are built").set_defaults(
+        func=cmd_datasets_list)
+    sub.add_parser("verify", help="check built datasets against datasets/manifest.json").set_defaults(
+        func=cmd_datasets_verify)
+    train = sub.add_parser("train-policy", help="train a behaviour policy with online SAC")
+    train.add_argument("--env", required=True, choices=list(ENVIRONMENTS))
+    train.add_argument("--total-steps", type=int, default=1_000_000)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--workdir", type=Path, help=f"default {POLICY_WORKDIR}/<env>")
+    train.add_argument("--resume", action="store_true")
+    train.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    _add_threads(train)
+    train.set_defaults(func=cmd_train_policy)
+    pick = sub.add_parser("pick-policies", help="pick expert and medium from a training run, write the recipe")
+    pick.add_argument("--env", required=True, choices=list(ENVIRONMENTS))
+    pick.add_argument("--workdir", type=Path)
+    pick.set_defaults(func=cmd_pick_policies)
+
+
+def _add_threads(parser) -> None:
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; use 1 when other jobs "
+                                                     "share the cores, small networks slow down badly otherwise)")
+
+
+def _set_threads(args) -> None:
+    if getattr(args, "threads", None):
+        import torch
+
+        torch.set_num_threads(args.threads)
+
+
+def cmd_tasks(args) -> None:
+    """Print the task table."""
+    from offirl_bench.tasks import registered_tasks
+
+    print(f"{'task':<20} {'env':<16} {'expert eps':>10}  exploratory datasets")
+    for task in sorted(registered_tasks().values(), key=lambda t: t.id):
+        print(f"{task.id:<20} {task.env_id:<16} {task.expert_episodes:>10}  {', '.join(task.exploratory_datasets)}")
+
+
+def cmd_agents(args) -> None:
+    """Print the agents, or one agent's config."""
+    from offirl_bench.agents import agent_description, registered_agents, resolve_agent, uses_true_reward
+
+    if args.show:
+        return _show_agent(resolve_agent(args.show))
+    print(f"{'agent':<10} {'true reward':<12} description")
+    for name in sorted(registered_agents()):
+        cls = resolve_agent(name)
+        print(f"{name:<10} {'yes' if uses_true_reward(cls) else 'no':<12} {agent_description(cls)}")
+
+
+def _show_agent(cls) -> None:
+    from offirl_bench.config import budgets_of, field_docs
+
+    docs = field_docs(cls.Config)
+    for f in dataclasses.fields(cls.Config):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        print(f"{f.name} = {default!r}\n    {docs.get(f.name, '')}")
+    for budget, values in budgets_of(cls.Config).items():
+        print(f"budget {budget}: {values or '(the defaults)'}")
+
+
+def cmd_eval(args) -> None:
+    """Run one record per seed and print each summary."""
+    from offirl_bench.runner import RunRequest, run
+
+    _set_threads(args)
+    for seed in args.seed:
+        request = RunRequest(agent=args.agent, task=args.task, seed=seed, budget=args.budget,
+                             overrides=args.overrides, out_dir=args.out, device=args.device, resume=args.resume,
+                             overwrite=args.overwrite, tensorboard=args.tensorboard, use_cache=not args.no_cache)
+        path, record = run(request)
+        final = record["final"]
+        print(f"{record['task']}  {record['label']}  seed {seed}: normalised score {final['normalized_score']:.1f} "
+              f"(return {final['mean_return']:.1f} ± {final['std_return']:.1f} over {len(final['returns'])} episodes)"
+              f"  -> {path}")
+
+
+def cmd_leaderboard(args) -> None:
+    """Regenerate the leaderboard."""
+    from offirl_bench.leaderboard import build_leaderboard
+
+    print(f"wrote {build_leaderboard(args.results, args.out)}")
+
+
+def cmd_datasets_build(args) -> None:
+    """Build the recipes' datasets."""
+    import minari
+
+    from offirl_bench.dataset_builder import build_env_datasets, load_recipes
+
+    recipes = load_recipes()
+    envs = sorted({r.dataset_id.split("/")[1] for r in recipes.values()}) if args.env == "all" else [args.env]
+    if not envs:
+        raise UserError("no recipes in datasets/recipes; train and pick the behaviour policies first")
+    local = set(minari.list_local_datasets())
+    for env in envs:
+        kinds = tuple(args.kind or ("expert", "medium", "random"))
+        if not args.force:
+            kinds = tuple(k for k in kinds if f"offirl/{env}/{k}-v0" not in local)
+        if not kinds:
+            print(f"{env}: every dataset is already built (--force rebuilds)")
+            continue
+        for dataset_id, entry in build_env_datasets(env, steps=args.steps, kinds=kinds).items():
+            print(f"{dataset_id}: {entry['episodes']} episodes, {entry['steps']} steps, "
+                  f"mean return {entry['mean_return']:.1f}, sha256 {entry['sha256'][:12]}")
+
+
+def cmd_datasets_list(args) -> None:
+    """List every recipe's dataset and its local state."""
+    import minari
+
+    from offirl_bench.dataset_builder import load_recipes, read_manifest
+
+    local, manifest = set(minari.list_local_datasets()), read_manifest()
+    for dataset_id, recipe in sorted(load_recipes().items()):
+        state = "built" if dataset_id in local else "not built"
+        recorded = manifest.get(dataset_id)
+        size = f"{recorded['steps']} steps, {recorded['episodes']} episodes" if recorded else "not in manifest"
+        print(f"{dataset_id:<28} {state:<10} {size}  policy={recipe.policy}")
+
+
+def cmd_datasets_verify(args) -> int:
+    """Compare every built dataset's checksum with the manifest; 1 if any differs."""
+    import minari
+
+    from offirl_bench.data import load_minari_dataset
+    from offirl_bench.dataset_builder import dataset_sha256, read_manifest
+
+    manifest, local = read_manifest(), set(minari.list_local_datasets())
+    if not manifest:
+        raise UserError("datasets/manifest.json is missing or empty")
+    failures = 0
+    for dataset_id, entry in manifest.items():
+        if dataset_id not in local:
+            print(f"{dataset_id}: not built")
+            continue
+        ok = dataset_sha256(load_minari_dataset(dataset_id)) == entry["sha256"]
+        failures += not ok
+        print(f"{dataset_id}: {'ok' if ok else 'MISMATCH'}")
+    return 1 if failures else 0
+
+
+def cmd_train_policy(args) -> None:
+    """Train (or resume) a behaviour policy."""
+    from offirl_bench.behaviour import PolicyTrainingConfig, train_policy
+    from offirl_bench.nn import resolve_device
+
+    _set_threads(args)
+    workdir = args.workdir or POLICY_WORKDIR / args.env
+    config = PolicyTrainingConfig(total_steps=args.total_steps, seed=args.seed)
+    train_policy(ENVIRONMENTS[args.env], workdir, config, resume=args.resume, device=resolve_device(args.device))
+    print(f"training run in {workdir}")
+
+
+def cmd_pick_policies(args) -> None:
+    """Pick expert and medium from a run and write the recipe."""
+    from offirl_bench.behaviour import pick_policies
+    from offirl_bench.dataset_builder import suite_datasets_dir
+
+    picks = pick_policies(args.env, ENVIRONMENTS[args.env], args.workdir or POLICY_WORKDIR / args.env,
+                          suite_datasets_dir())
+    for kind, row in picks.items():
+        print(f"{kind}: step {row['step']}, evaluated return {row['eval_return']:.1f}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

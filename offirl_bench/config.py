@@ -1,0 +1,105 @@
+"""Agent configs: one dataclass per agent, named budgets, and type-checked ``--set key=value`` overrides.
+
+A config dataclass documents each field with a docstring right below it (as
+CleanRL does); :func:`field_docs` reads those for ``offirl-bench agents --show``.
+Budgets are a class attribute ``BUDGETS = {"smoke": {...}, "standard": {...},
+"paper": {...}}`` mapping each budget to the fields it changes from the defaults.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import difflib
+import inspect
+import textwrap
+import typing
+
+from offirl_bench.errors import UserError
+
+BUDGET_NAMES = ("smoke", "standard", "paper")
+
+
+def budgets_of(config_cls: type) -> dict[str, dict]:
+    """The named budgets of a config class."""
+    return dict(getattr(config_cls, "BUDGETS", {}))
+
+
+def make_config(config_cls: type, budget: str = "standard", overrides: list[str] | None = None):
+    """A config from a named budget plus ``key=value`` overrides, each value checked against its field's type."""
+    budgets = budgets_of(config_cls)
+    if budget not in budgets:
+        raise UserError(f"unknown budget {budget!r} for {config_cls.__name__}; choose from {', '.join(budgets)}")
+    values = dict(budgets[budget])
+    values.update(parse_overrides(config_cls, overrides or []))
+    return config_cls(**values)
+
+
+def parse_overrides(config_cls: type, overrides: list[str]) -> dict:
+    """Turn ``["key=value", ...]`` into typed field values, rejecting unknown keys and bad values."""
+    types = typing.get_type_hints(config_cls)
+    names = [f.name for f in dataclasses.fields(config_cls)]
+    values = {}
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise UserError(f"--set takes key=value, got {item!r}")
+        if key not in names:
+            close = difflib.get_close_matches(key, names, n=1)
+            hint = f"; did you mean {close[0]}?" if close else f"; fields: {', '.join(names)}"
+            raise UserError(f"unknown config key {key!r} for {config_cls.__name__}{hint}")
+        values[key] = parse_value(key, raw, types[key])
+    return values
+
+
+def parse_value(key: str, raw: str, annotation) -> object:
+    """Parse one override value as ``annotation`` (bool, int, float, str, or an optional of one)."""
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    if typing.get_origin(annotation) in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if raw.lower() == "none":
+            return None
+        annotation = args[0]
+    try:
+        if annotation is bool:
+            if raw.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError(raw)
+            return raw.lower() in ("true", "1", "yes")
+        if annotation is int:
+            return int(raw)
+        if annotation is float:
+            return float(raw)
+        if annotation is str:
+            return raw
+    except ValueError:
+        raise UserError(f"bad value {raw!r} for {key}: expected {annotation.__name__}") from None
+    raise UserError(f"config key {key} has type {annotation}, which --set cannot parse")
+
+
+def config_identity(config, budget: str) -> dict:
+    """The fields that differ from the budget's own values: what makes a run a distinct leaderboard row."""
+    reference = make_config(type(config), budget)
+    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
+            if getattr(config, f.name) != getattr(reference, f.name)}
+
+
+def field_docs(config_cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (and of the dataclasses it extends), by field name."""
+    docs: dict[str, str] = {}
+    for cls in reversed(config_cls.__mro__[:-1]):
+        docs.update(_own_field_docs(cls))
+    return docs
+
+
+def _own_field_docs(cls: type) -> dict[str, str]:
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError):
+        return {}
+    body = tree.body[0].body
+    docs = {}
+    for node, following in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) \
+                and isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant) \
+                and isinstance(following.value.value, str):
+            docs[node.target.id] = " ".join(following.value.value.split())
+    return docs

@@ -1,0 +1,266 @@
+"""Builds the suite's Minari datasets from the recipes in ``datasets/``, the D4RL way.
+
+A recipe (``datasets/recipes/<env>.json``) names, per dataset kind, the
+behaviour policy (an actor checkpoint, relative to ``datasets/``, or
+``random``), the collection seed and the size (``steps`` or ``episodes``).
+Episodes are collected on vectorised environments with one batched policy call
+per step, actions sampled from the stochastic policy, and written with
+``minari.create_dataset_from_buffers`` (HDF5, Minari's default storage).
+Reference scores are the mean returns of the random policy and of the
+expert's deterministic actions over 100 evaluation episodes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+from tqdm import tqdm
+
+from offirl_bench.errors import UserError
+from offirl_bench.evaluate import EvalProtocol, evaluate
+from offirl_bench.nn import load_actor
+
+REFERENCE_EPISODES = 100
+COLLECTION_ENVS = 16
+REFERENCE_PROTOCOL = EvalProtocol(episodes=REFERENCE_EPISODES, first_seed=2_000_000, num_envs=20)
+
+
+def suite_datasets_dir() -> Path:
+    """The ``datasets/`` folder: ``$OFFIRL_BENCH_DATASETS_DIR`` or the one beside the package."""
+    override = os.environ.get("OFFIRL_BENCH_DATASETS_DIR")
+    return Path(override) if override else Path(__file__).resolve().parent.parent / "datasets"
+
+
+@dataclass(frozen=True)
+class DatasetRecipe:
+    """How one dataset is collected."""
+
+    dataset_id: str
+    env_id: str
+    kind: str
+    policy: str
+    """Actor checkpoint path relative to ``datasets/``, or ``random``."""
+    seed: int
+    steps: int | None = None
+    """Collect complete episodes until at least this many transitions."""
+    episodes: int | None = None
+    """Or collect exactly this many episodes."""
+
+
+def load_recipes(datasets_dir: Path | None = None) -> dict[str, DatasetRecipe]:
+    """Every recipe under ``datasets/recipes``, by dataset id."""
+    recipes: dict[str, DatasetRecipe] = {}
+    for path in sorted((datasets_dir or suite_datasets_dir()).glob("recipes/*.json")):
+        blob = json.loads(path.read_text())
+        for kind, part in blob["datasets"].items():
+            recipe = DatasetRecipe(dataset_id=f"offirl/{blob['env']}/{kind}-v0", env_id=blob["env_id"], kind=kind,
+                                   **part)
+            recipes[recipe.dataset_id] = recipe
+    return recipes
+
+
+def policy_act_fn(policy: str, env_id: str, datasets_dir: Path, deterministic: bool,
+                  seed: int) -> Callable[[np.ndarray], np.ndarray]:
+    """A batched action function for a recipe's policy (``random`` or an actor checkpoint)."""
+    if policy == "random":
+        space = gym.make(env_id).action_space
+        rng = np.random.default_rng(seed)
+        return lambda obs: rng.uniform(space.low, space.high, size=(len(obs), *space.shape)).astype(np.float32)
+    path = datasets_dir / policy
+    try:
+        actor, _ = load_actor(path)
+    except Exception as exc:  # noqa: BLE001 - unreadable for whatever reason, one message
+        raise UserError(f"cannot read policy checkpoint {path}: {exc}") from exc
+    generator = torch.Generator().manual_seed(seed)
+
+    @torch.no_grad()
+    def act(obs: np.ndarray) -> np.ndarray:
+        obs_t = torch.as_tensor(obs, dtype=torch.float32)
+        if deterministic:
+            return actor.deterministic(obs_t).numpy()
+        mean, log_std = actor.distribution(obs_t)
+        noise = torch.randn(mean.shape, generator=generator)
+        pre = mean + log_std.exp() * noise
+        return (torch.tanh(pre) * actor.action_scale + actor.action_bias).numpy()
+
+    return act
+
+
+def collect_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, seed: int, steps: int | None = None,
+                     episodes: int | None = None, num_envs: int = COLLECTION_ENVS, desc: str = "collect") -> list:
+    """Collect complete episodes until ``steps`` transitions or ``episodes`` episodes.
+
+    Episode ``k`` (in the order episodes start) resets with seed ``seed + k``;
+    episodes still running when the target is reached are dropped, so every
+    stored episode is complete. Returns Minari ``EpisodeBuffer``\\ s.
+    """
+    from minari.data_collector import EpisodeBuffer
+
+    target = steps if steps is not None else episodes
+    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED})
+    started = num_envs
+    obs, _ = envs.reset(seed=[seed + i for i in range(num_envs)])
+    episode_seeds = [seed + i for i in range(num_envs)]
+    current = [_new_episode(o) for o in obs]
+    done_buffers: list = []
+    collected = 0
+    bar = tqdm(total=target, desc=desc, unit="step" if steps is not None else "episode",
+               mininterval=1.0, dynamic_ncols=True)
+    try:
+        while collected < target:
+            action = act(obs.astype(np.float32))
+            obs, reward, terminated, truncated, _ = envs.step(action)
+            finished = terminated | truncated
+            for i in range(num_envs):
+                _append_step(current[i], obs[i], action[i], reward[i], terminated[i], truncated[i])
+            if not finished.any():
+                continue
+            reset_seeds = [None] * num_envs
+            for i in np.flatnonzero(finished):
+                done_buffers.append(_to_buffer(EpisodeBuffer, len(done_buffers), episode_seeds[i], current[i]))
+                gained = len(current[i]["actions"]) if steps is not None else 1
+                collected += gained
+                bar.update(min(gained, max(0, target - bar.n)))
+                episode_seeds[i] = reset_seeds[i] = seed + started
+                started += 1
+            obs_reset, _ = envs.reset(seed=reset_seeds, options={"reset_mask": finished})
+            obs = np.where(finished[:, None], obs_reset, obs)
+            for i in np.flatnonzero(finished):
+                current[i] = _new_episode(obs[i])
+    finally:
+        bar.close()
+        envs.close()
+    return done_buffers[:episodes] if episodes is not None else done_buffers
+
+
+def _new_episode(first_obs: np.ndarray) -> dict:
+    return {"observations": [first_obs], "actions": [], "rewards": [], "terminations": [], "truncations": []}
+
+
+def _append_step(episode: dict, obs, action, reward, terminated, truncated) -> None:
+    episode["observations"].append(obs)
+    episode["actions"].append(action)
+    episode["rewards"].append(float(reward))
+    episode["terminations"].append(bool(terminated))
+    episode["truncations"].append(bool(truncated))
+
+
+def _to_buffer(episode_buffer_cls, episode_id: int, seed: int, episode: dict):
+    return episode_buffer_cls(
+        id=episode_id, seed=seed, observations=np.asarray(episode["observations"]),
+        actions=np.asarray(episode["actions"], dtype=np.float32), rewards=np.asarray(episode["rewards"]),
+        terminations=np.asarray(episode["terminations"]), truncations=np.asarray(episode["truncations"]))
+
+
+def reference_scores(env_id: str, expert_policy: str, datasets_dir: Path) -> tuple[float, float]:
+    """Mean returns of uniform random actions and of the expert's deterministic actions (100 episodes each)."""
+    random_act = policy_act_fn("random", env_id, datasets_dir, deterministic=True, seed=REFERENCE_PROTOCOL.first_seed)
+    expert_act = policy_act_fn(expert_policy, env_id, datasets_dir, deterministic=True, seed=0)
+    ref_min = evaluate(random_act, env_id, {}, REFERENCE_PROTOCOL)["mean_return"]
+    ref_max = evaluate(expert_act, env_id, {}, REFERENCE_PROTOCOL)["mean_return"]
+    return ref_min, ref_max
+
+
+def dataset_sha256(dataset) -> str:
+    """SHA-256 of a Minari dataset's data: every episode's arrays, in order, as float64/bool bytes."""
+    digest = hashlib.sha256()
+    for episode in dataset.iterate_episodes():
+        for array, dtype in ((episode.observations, np.float64), (episode.actions, np.float64),
+                             (episode.rewards, np.float64), (episode.terminations, bool),
+                             (episode.truncations, bool)):
+            digest.update(np.ascontiguousarray(np.asarray(array, dtype=dtype)).tobytes())
+    return digest.hexdigest()
+
+
+def build_dataset(recipe: DatasetRecipe, datasets_dir: Path | None = None, steps: int | None = None,
+                  ref_scores: tuple[float, float] | None = None) -> dict:
+    """Collect one dataset from its recipe and write it to the local Minari store.
+
+    ``steps`` builds a smaller copy (at most that many transitions, or as many
+    episodes for an episode-sized recipe). Returns the dataset's manifest entry.
+    """
+    import minari
+
+    datasets_dir = datasets_dir or suite_datasets_dir()
+    expert = load_recipes(datasets_dir).get(recipe.dataset_id.rsplit("/", 1)[0] + "/expert-v0")
+    if ref_scores is None:
+        if expert is None:
+            raise UserError(f"no expert recipe for {recipe.dataset_id}: reference scores need the expert policy")
+        ref_scores = reference_scores(recipe.env_id, expert.policy, datasets_dir)
+    size = _reduced_size(recipe, steps)
+    act = policy_act_fn(recipe.policy, recipe.env_id, datasets_dir, deterministic=False, seed=recipe.seed)
+    buffers = collect_episodes(act, recipe.env_id, recipe.seed, desc=f"build {recipe.dataset_id}", **size)
+    if recipe.dataset_id in minari.list_local_datasets():
+        minari.delete_dataset(recipe.dataset_id)
+    dataset = minari.create_dataset_from_buffers(
+        dataset_id=recipe.dataset_id, buffer=buffers, env=recipe.env_id, algorithm_name=f"offirl-bench {recipe.kind}",
+        ref_min_score=ref_scores[0], ref_max_score=ref_scores[1], num_episodes_average_score=REFERENCE_EPISODES,
+        description=f"{recipe.kind} data for {recipe.env_id}, collected by offirl-bench from {recipe.policy}"
+                    + (f" (a reduced copy: {size})" if steps is not None else ""),
+        author="offirl-bench", author_email="offirl-bench@users.noreply.github.com",
+        code_permalink="https://github.com/offirl-bench/offirl-bench")
+    return manifest_entry(recipe, dataset, buffers, ref_scores)
+
+
+def _reduced_size(recipe: DatasetRecipe, steps: int | None) -> dict:
+    if recipe.episodes is not None:
+        return {"episodes": recipe.episodes if steps is None else min(recipe.episodes, max(1, steps))}
+    return {"steps": recipe.steps if steps is None else min(recipe.steps, steps)}
+
+
+def manifest_entry(recipe: DatasetRecipe, dataset, buffers: list, ref_scores: tuple[float, float]) -> dict:
+    """What ``datasets/manifest.json`` records of one built dataset."""
+    returns = [float(np.sum(b.rewards)) for b in buffers]
+    entry = {"env_id": recipe.env_id, "kind": recipe.kind, "episodes": len(buffers),
+             "steps": int(sum(len(b.actions) for b in buffers)), "mean_return": float(np.mean(returns)),
+             "ref_min_score": ref_scores[0], "ref_max_score": ref_scores[1], "sha256": dataset_sha256(dataset)}
+    if recipe.policy != "random":
+        entry["checkpoint"] = recipe.policy
+    return entry
+
+
+def read_manifest(datasets_dir: Path | None = None) -> dict:
+    """``datasets/manifest.json``, or an empty manifest."""
+    path = (datasets_dir or suite_datasets_dir()) / "manifest.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def write_manifest(entries: dict, datasets_dir: Path | None = None) -> Path:
+    """Merge ``entries`` into ``datasets/manifest.json`` (atomically)."""
+    path = (datasets_dir or suite_datasets_dir()) / "manifest.json"
+    manifest = read_manifest(datasets_dir) | entries
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(dict(sorted(manifest.items())), indent=2) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def build_env_datasets(env: str, datasets_dir: Path | None = None, steps: int | None = None,
+                       kinds: tuple[str, ...] | None = None) -> dict:
+    """Build every dataset of one environment's recipe (reference scores computed once).
+
+    Full-size builds are recorded in the manifest; reduced copies are not.
+    """
+    datasets_dir = datasets_dir or suite_datasets_dir()
+    recipes = [r for r in load_recipes(datasets_dir).values() if r.dataset_id.split("/")[1] == env]
+    if not recipes:
+        raise UserError(f"no recipe for environment {env!r} in {datasets_dir / 'recipes'}")
+    expert = next((r for r in recipes if r.kind == "expert"), None)
+    if expert is None:
+        raise UserError(f"the recipe of {env!r} has no expert dataset")
+    ref_scores = reference_scores(expert.env_id, expert.policy, datasets_dir)
+    entries = {r.dataset_id: build_dataset(r, datasets_dir, steps, ref_scores)
+               for r in recipes if kinds is None or r.kind in kinds}
+    if steps is None:
+        write_manifest(entries, datasets_dir)
+    return entries

@@ -1,0 +1,253 @@
+"""Regenerates ``LEADERBOARD.md`` and its figures from run records alone.
+
+Per task: mean and standard deviation of the normalised score over seeds.
+Per environment and overall: the interquartile mean with a 95% stratified
+bootstrap interval, computed with rliable (Agarwal et al. 2021).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from offirl_bench.errors import UserError
+from offirl_bench.results import read_records
+
+TRUE_REWARD_MARK = "†"
+BOOTSTRAP_REPS = 2000
+ABLATION_FIELDS = ("f_D", "f_A", "f_B")
+
+
+def group_runs(records: list[dict]) -> dict[str, dict[str, list[dict]]]:
+    """Run records by row label, then by task."""
+    rows: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for record in records:
+        rows[record.get("label", record["agent"])][record["task"]].append(record)
+    return {label: dict(tasks) for label, tasks in sorted(rows.items())}
+
+
+def score_matrix(runs_by_task: dict[str, list[dict]], tasks: list[str]) -> np.ndarray | None:
+    """Normalised scores as ``(runs, tasks)`` (rliable's layout), truncated to the fewest seeds; ``None`` if a task is missing."""
+    if any(t not in runs_by_task for t in tasks):
+        return None
+    per_task = [sorted(runs_by_task[t], key=lambda r: r["seed"]) for t in tasks]
+    runs = min(len(p) for p in per_task)
+    return np.array([[p[i]["final"]["normalized_score"] for p in per_task] for i in range(runs)])
+
+
+def aggregate(matrices: dict[str, np.ndarray], seed: int = 0) -> dict[str, dict]:
+    """IQM and mean with 95% stratified-bootstrap intervals, per row label."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    def iqm_and_mean(scores):
+        return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
+
+    points, intervals = rly.get_interval_estimates(matrices, iqm_and_mean, reps=BOOTSTRAP_REPS,
+                                                   random_state=np.random.RandomState(seed))
+    return {label: {"iqm": float(points[label][0]), "iqm_ci": intervals[label][:, 0].tolist(),
+                    "mean": float(points[label][1]), "mean_ci": intervals[label][:, 1].tolist(),
+                    "runs": int(matrices[label].shape[0]), "tasks": int(matrices[label].shape[1])}
+            for label in matrices}
+
+
+def row_name(label: str, runs_by_task: dict[str, list[dict]]) -> str:
+    """The row's label, marked when its agent used the true reward."""
+    uses_reward = any(r["uses_true_reward"] for runs in runs_by_task.values() for r in runs)
+    return f"{label} {TRUE_REWARD_MARK}" if uses_reward else label
+
+
+def task_table(rows: dict, tasks: list[str]) -> list[str]:
+    """Markdown: one line per row label, one column per task (mean ± std, seeds)."""
+    lines = ["| agent | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for label, runs_by_task in rows.items():
+        cells = []
+        for task in tasks:
+            scores = [r["final"]["normalized_score"] for r in runs_by_task.get(task, [])]
+            cells.append(f"{np.mean(scores):.1f} ± {np.std(scores):.1f} (n={len(scores)})" if scores else "–")
+        lines.append(f"| {row_name(label, runs_by_task)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def quality_table(rows: dict, tasks: list[str]) -> list[str]:
+    """Markdown: the learned cost's quality (Pearson, Spearman, AUC; means over seeds) for agents that expose one."""
+    lines = ["| agent | task | Pearson | Spearman | AUC | seeds |", "|---|---|---|---|---|---|"]
+    for label, runs_by_task in rows.items():
+        for task in tasks:
+            runs = [r for r in runs_by_task.get(task, []) if r.get("reward_quality")]
+            if runs:
+                cells = [_mean_or_dash([r["reward_quality"].get(k) for r in runs]) for k in ("pearson", "spearman", "auc")]
+                lines.append(f"| {label} | {task} | " + " | ".join(cells) + f" | {len(runs)} |")
+    return lines if len(lines) > 2 else []
+
+
+def _mean_or_dash(values: list) -> str:
+    values = [v for v in values if v is not None]
+    return f"{np.mean(values):.3f}" if values else "–"
+
+
+def aggregate_table(stats: dict[str, dict], rows: dict) -> list[str]:
+    """Markdown: IQM and mean with their intervals."""
+    lines = ["| agent | IQM [95% CI] | mean [95% CI] | tasks | runs per task |", "|---|---|---|---|---|"]
+    for label, s in stats.items():
+        lines.append(f"| {row_name(label, rows[label])} | {s['iqm']:.1f} [{s['iqm_ci'][0]:.1f}, {s['iqm_ci'][1]:.1f}] "
+                     f"| {s['mean']:.1f} [{s['mean_ci'][0]:.1f}, {s['mean_ci'][1]:.1f}] | {s['tasks']} | {s['runs']} |")
+    return lines
+
+
+def tasks_by_env(records: list[dict]) -> dict[str, list[str]]:
+    """The tasks that have runs, grouped by environment name (the part of the task id before ``-``)."""
+    envs: dict[str, set] = defaultdict(set)
+    for record in records:
+        envs[record["task"].split("-")[0]].add(record["task"])
+    return {env: sorted(tasks) for env, tasks in sorted(envs.items())}
+
+
+def comparable_matrices(rows: dict, tasks: list[str]) -> dict[str, np.ndarray]:
+    """Score matrices of the rows that ran every one of ``tasks``."""
+    matrices = {label: score_matrix(runs, tasks) for label, runs in rows.items()}
+    return {label: m for label, m in matrices.items() if m is not None and len(m) > 0}
+
+
+def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
+    """Write ``LEADERBOARD.md`` and the figures under ``out_dir``; returns the Markdown file's path."""
+    records = read_records(results_dir)
+    if not records:
+        raise UserError(f"no run records under {results_dir}")
+    rows = group_runs(records)
+    envs = tasks_by_env(records)
+    figures = Path(out_dir) / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    lines = _header(records)
+    for env, tasks in envs.items():
+        lines += [f"## {env}", "", *task_table(rows, tasks), ""]
+        matrices = comparable_matrices(rows, tasks)
+        if matrices:
+            lines += [f"Aggregate over the {len(tasks)} {env} tasks (rows that ran all of them):", "",
+                      *aggregate_table(aggregate(matrices), rows), ""]
+            plot_box(matrices, env, figures / f"box-{env}.png")
+            lines += [f"![{env} scores](figures/box-{env}.png)", ""]
+    lines += _overall_section(rows, envs, figures)
+    quality = quality_table(rows, sorted({r["task"] for r in records}))
+    if quality:
+        lines += ["## Learned reward quality", "",
+                  "Correlation of `-cost` with the true reward and AUC of expert-vs-exploratory separation, "
+                  "on held-out transitions (computed by the suite; agents never see these rewards).", "",
+                  *quality, ""]
+    lines += _ablation_section(rows, figures)
+    path = Path(out_dir) / "LEADERBOARD.md"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _header(records: list[dict]) -> list[str]:
+    return ["# offirl-bench leaderboard", "",
+            f"Generated by `offirl-bench leaderboard` from {len(records)} run records. Do not edit by hand.", "",
+            "Scores are normalised: 0 is the random policy, 100 the expert (`100 * (R - ref_min) / (ref_max - ref_min)`),"
+            " for the final policy of each run, evaluated under the task's fixed protocol. "
+            f"Rows marked {TRUE_REWARD_MARK} use the true reward (an upper bound, not an IRL agent).", ""]
+
+
+def _overall_section(rows: dict, envs: dict[str, list[str]], figures: Path) -> list[str]:
+    all_tasks = [t for tasks in envs.values() for t in tasks]
+    matrices = comparable_matrices(rows, all_tasks)
+    if not matrices:
+        return []
+    stats = aggregate(matrices)
+    plot_aggregates(stats, figures / "aggregate.png")
+    plot_profiles(matrices, figures / "profiles.png")
+    return ["## Overall", "", f"Rows that ran all {len(all_tasks)} tasks.", "", *aggregate_table(stats, rows), "",
+            "![aggregate](figures/aggregate.png)", "", "![performance profiles](figures/profiles.png)", ""]
+
+
+def _ablation_section(rows: dict, figures: Path) -> list[str]:
+    variants = {label: runs for label, runs in rows.items()
+                if any(f"+{field}=" in label for field in ABLATION_FIELDS)}
+    if not variants:
+        return []
+    bases = {label.split("+")[0] for label in variants}
+    shown = {label: runs for label, runs in rows.items() if label.split("+")[0] in bases}
+    plot_ablation(shown, figures / "ablation.png")
+    return ["## Ablation of the future-state sources", "", "![ablation](figures/ablation.png)", ""]
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_box(matrices: dict[str, np.ndarray], env: str, path: Path) -> None:
+    """The paper's box plot: normalised scores of every run of every task, one box per row."""
+    plt = _pyplot()
+    labels = list(matrices)
+    fig, ax = plt.subplots(figsize=(1.2 * len(labels) + 2, 3.5))
+    ax.boxplot([matrices[label].reshape(-1) for label in labels], tick_labels=labels)
+    ax.set(ylabel="normalised score", title=env)
+    ax.tick_params(axis="x", labelrotation=30)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_aggregates(stats: dict[str, dict], path: Path) -> None:
+    """IQM and mean per row with their 95% intervals."""
+    plt = _pyplot()
+    labels = list(stats)
+    fig, axes = plt.subplots(1, 2, figsize=(8, 0.5 * len(labels) + 1.5), sharey=True)
+    for ax, key in zip(axes, ("iqm", "mean")):
+        for y, label in enumerate(labels):
+            low, high = stats[label][f"{key}_ci"]
+            ax.plot([low, high], [y, y], lw=6, alpha=0.5, color="tab:blue")
+            ax.plot([stats[label][key]], [y], "k|", markersize=14)
+        ax.set(title=key.upper() if key == "iqm" else "Mean", xlabel="normalised score")
+    axes[0].set_yticks(range(len(labels)), labels)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_profiles(matrices: dict[str, np.ndarray], path: Path) -> None:
+    """Performance profiles (fraction of runs above each score) with bootstrap bands, by rliable."""
+    from rliable import library as rly
+    from rliable import plot_utils
+
+    plt = _pyplot()
+    top = max(100.0, max(float(m.max()) for m in matrices.values()))
+    taus = np.linspace(min(0.0, min(float(m.min()) for m in matrices.values())), top, 101)
+    profiles, bands = rly.create_performance_profile(matrices, taus, reps=BOOTSTRAP_REPS)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=bands, ax=ax,
+                                         xlabel="normalised score (τ)", ylabel="fraction of runs > τ")
+    ax.legend(list(matrices), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_ablation(rows: dict, path: Path) -> None:
+    """Mean normalised score (± std over seeds) of each variant, per task."""
+    plt = _pyplot()
+    tasks = sorted({t for runs in rows.values() for t in runs})
+    labels = list(rows)
+    width = 0.8 / len(labels)
+    fig, ax = plt.subplots(figsize=(1.8 * len(tasks) + 2, 3.5))
+    for k, label in enumerate(labels):
+        means, stds = [], []
+        for task in tasks:
+            scores = [r["final"]["normalized_score"] for r in rows[label].get(task, [])]
+            means.append(np.mean(scores) if scores else np.nan)
+            stds.append(np.std(scores) if scores else 0.0)
+        ax.bar(np.arange(len(tasks)) + k * width, means, width, yerr=stds, label=label)
+    ax.set_xticks(np.arange(len(tasks)) + 0.4 - width / 2, tasks)
+    ax.set(ylabel="normalised score")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

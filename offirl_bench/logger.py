@@ -1,0 +1,96 @@
+"""The logger an agent is handed: metrics to CSV (and TensorBoard, optionally),
+progress bars, and resumable checkpoints in the run's folder."""
+
+from __future__ import annotations
+
+import csv
+import os
+import sys
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from offirl_bench.errors import UserError
+
+
+class Logger:
+    """Writes ``metrics-<section>.csv`` and ``checkpoint.pt`` under ``run_dir``."""
+
+    def __init__(self, run_dir: Path, resume: bool = False, tensorboard: bool = False, quiet: bool = False,
+                 use_cache: bool = True):
+        self.run_dir = Path(run_dir)
+        self.use_cache = use_cache
+        """Whether agents may reuse cached artefacts (a trained dynamics ensemble) across runs."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.resume = resume
+        self.quiet = quiet
+        self._writers: dict[str, tuple] = {}
+        self._tensorboard = _tensorboard_writer(self.run_dir) if tensorboard else None
+
+    def log(self, step: int, metrics: dict, section: str = "train") -> None:
+        """Append one row of metrics (numbers or one-element tensors) at ``step``."""
+        row = {"step": int(step), **{k: float(v) for k, v in metrics.items()}}
+        writer, handle = self._writer(section, list(row))
+        writer.writerow({k: row.get(k, "") for k in writer.fieldnames})
+        handle.flush()
+        if self._tensorboard is not None:
+            for key, value in row.items():
+                if key != "step":
+                    self._tensorboard.add_scalar(f"{section}/{key}", value, row["step"])
+
+    def _writer(self, section: str, fieldnames: list[str]):
+        if section not in self._writers:
+            path = self.run_dir / f"metrics-{section}.csv"
+            if path.exists() and self.resume:
+                with path.open() as f:
+                    fieldnames = next(csv.reader(f), fieldnames)
+                handle = path.open("a", newline="")
+                writer = csv.DictWriter(handle, fieldnames=fieldnames, extrasaction="ignore")
+            else:
+                handle = path.open("w", newline="")
+                writer = csv.DictWriter(handle, fieldnames=fieldnames, extrasaction="ignore")
+                writer.writeheader()
+            self._writers[section] = (writer, handle)
+        return self._writers[section]
+
+    def progress(self, total: int, desc: str, initial: int = 0) -> tqdm:
+        """A progress bar for a long loop (quiet in tests)."""
+        return tqdm(total=total, initial=initial, desc=desc, disable=self.quiet, dynamic_ncols=True,
+                    mininterval=1.0 if sys.stderr.isatty() else 30.0, file=sys.stderr)
+
+    @property
+    def checkpoint_path(self) -> Path:
+        """Where the run's resumable checkpoint lives."""
+        return self.run_dir / "checkpoint.pt"
+
+    def save_checkpoint(self, state: dict) -> None:
+        """Write a resumable checkpoint atomically (tensors, numbers, strings, lists, dicts)."""
+        tmp = self.checkpoint_path.with_suffix(".tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, self.checkpoint_path)
+
+    def load_checkpoint(self) -> dict | None:
+        """The last checkpoint when resuming, else ``None``; an unreadable one is a one-line error."""
+        if not self.resume or not self.checkpoint_path.exists():
+            return None
+        try:
+            return torch.load(self.checkpoint_path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is the same error
+            raise UserError(f"cannot read checkpoint {self.checkpoint_path}: {type(exc).__name__}") from exc
+
+    def close(self) -> None:
+        """Flush and close every file."""
+        for _, handle in self._writers.values():
+            handle.close()
+        self._writers.clear()
+        if self._tensorboard is not None:
+            self._tensorboard.close()
+
+
+def _tensorboard_writer(run_dir: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as exc:
+        raise UserError("--tensorboard needs the tensorboard package: pip install 'offirl-bench[tensorboard]'") from exc
+    return SummaryWriter(log_dir=str(run_dir / "tensorboard"))

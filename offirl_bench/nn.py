@@ -1,0 +1,147 @@
+"""The network building blocks every agent shares.
+
+Ensembles (twin critics, dynamics members) are one batched layer of shape
+``(members, in, out)`` rather than Python lists of modules, so a forward pass
+over all members is a single batched matrix multiply.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+LOG_STD_MIN = -5.0
+LOG_STD_MAX = 2.0
+
+
+def resolve_device(name: str = "auto") -> torch.device:
+    """Turn ``auto``, ``cpu`` or ``cuda`` into a torch device (``auto`` takes CUDA when present)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def fused_adam(params, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
+    """Adam with the fused kernel (one kernel for all parameters, on CPU and CUDA)."""
+    return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
+
+
+class EnsembleLinear(nn.Module):
+    """``members`` independent linear layers applied in one batched matmul.
+
+    Input ``(members, batch, in)``; output ``(members, batch, out)``.
+    """
+
+    def __init__(self, members: int, in_features: int, out_features: int):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(torch.empty(members, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleMLP(nn.Module):
+    """An MLP whose every layer is an :class:`EnsembleLinear`.
+
+    A 2-D input ``(batch, in)`` is shared by every member; a 3-D input
+    ``(members, batch, in)`` gives each member its own batch.
+    """
+
+    def __init__(self, members: int, in_features: int, out_features: int, hidden: int, layers: int,
+                 activation: type[nn.Module] = nn.ReLU):
+        super().__init__()
+        sizes = [in_features] + [hidden] * layers
+        self.members = members
+        self.hidden = nn.ModuleList(EnsembleLinear(members, a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.out = EnsembleLinear(members, sizes[-1], out_features)
+        self.activation = activation()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.members, -1, -1)
+        for layer in self.hidden:
+            x = self.activation(layer(x))
+        return self.out(x)
+
+
+def mlp(in_features: int, out_features: int, hidden: int, layers: int,
+        activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+    """A plain MLP with ``layers`` hidden layers of ``hidden`` units."""
+    sizes = [in_features] + [hidden] * layers
+    modules: list[nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        modules += [nn.Linear(a, b), activation()]
+    modules.append(nn.Linear(sizes[-1], out_features))
+    return nn.Sequential(*modules)
+
+
+class SquashedGaussianActor(nn.Module):
+    """The tanh-squashed Gaussian policy of SAC, scaled to the action bounds."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, layers: int,
+                 action_low: torch.Tensor | None = None, action_high: torch.Tensor | None = None):
+        super().__init__()
+        self.trunk = mlp(obs_dim, 2 * act_dim, hidden, layers)
+        low = torch.full((act_dim,), -1.0) if action_low is None else torch.as_tensor(action_low, dtype=torch.float32)
+        high = torch.full((act_dim,), 1.0) if action_high is None else torch.as_tensor(action_high, dtype=torch.float32)
+        self.register_buffer("action_scale", (high - low) / 2)
+        self.register_buffer("action_bias", (high + low) / 2)
+        self.obs_dim, self.act_dim, self.hidden_size, self.layers = obs_dim, act_dim, hidden, layers
+
+    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and log standard deviation of the pre-squash Gaussian."""
+        mean, log_std = self.trunk(obs).chunk(2, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action and its log density (with the tanh correction)."""
+        mean, log_std = self.distribution(obs)
+        std = log_std.exp()
+        noise = torch.randn_like(mean)
+        pre = mean + std * noise
+        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
+        log_prob = log_prob - torch.log(self.action_scale).sum()
+        return torch.tanh(pre) * self.action_scale + self.action_bias, log_prob
+
+    def log_prob(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Log density of given (in-bounds) actions under the squashed Gaussian."""
+        mean, log_std = self.distribution(obs)
+        squashed = ((action - self.action_bias) / self.action_scale).clamp(-0.999999, 0.999999)
+        pre = torch.atanh(squashed)
+        noise = (pre - mean) / log_std.exp()
+        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
+        return log_prob - torch.log(self.action_scale).sum()
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        """The squashed mean action."""
+        mean, _ = self.distribution(obs)
+        return torch.tanh(mean) * self.action_scale + self.action_bias
+
+    def spec(self) -> dict:
+        """The constructor arguments, so a checkpoint can rebuild the network."""
+        return {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "hidden": self.hidden_size, "layers": self.layers,
+                "action_low": (self.action_bias - self.action_scale).tolist(),
+                "action_high": (self.action_bias + self.action_scale).tolist()}
+
+
+def save_actor(actor: SquashedGaussianActor, path, **extra) -> None:
+    """Save an actor as plain tensors and numbers, loadable with ``weights_only=True``."""
+    torch.save({"spec": actor.spec(), "state_dict": actor.state_dict(), **extra}, path)
+
+
+def load_actor(path, device: str | torch.device = "cpu") -> tuple[SquashedGaussianActor, dict]:
+    """Load an actor saved by :func:`save_actor`; returns the actor and the saved extras."""
+    blob = torch.load(path, map_location=device, weights_only=True)
+    spec = blob["spec"]
+    actor = SquashedGaussianActor(spec["obs_dim"], spec["act_dim"], spec["hidden"], spec["layers"],
+                                  torch.tensor(spec["action_low"]), torch.tensor(spec["action_high"]))
+    actor.load_state_dict(blob["state_dict"])
+    extras = {k: v for k, v in blob.items() if k not in ("spec", "state_dict")}
+    return actor.to(device).eval(), extras

@@ -1,0 +1,73 @@
+"""Run records: one JSON file per (task, agent, config, seed), written atomically."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+SCHEMA_VERSION = 1
+DEFAULT_RESULTS_DIR = Path("leaderboard") / "results"
+REQUIRED_KEYS = ("schema_version", "agent", "task", "seed", "budget", "config", "uses_true_reward", "final",
+                 "datasets", "versions", "wall_s")
+
+
+def run_label(agent: str, budget: str, identity: dict) -> str:
+    """The folder name of a run's row: the agent, its budget unless standard, and any changed config fields."""
+    label = agent if budget == "standard" else f"{agent}@{budget}"
+    return label + "".join(f"+{k}={v}" for k, v in sorted(identity.items()))
+
+
+def record_path(out_dir: Path, task: str, label: str, seed: int) -> Path:
+    """``<out>/<task>/<label>/seed-<n>.json``."""
+    return Path(out_dir) / task / label / f"seed-{seed}.json"
+
+
+def write_record(path: Path, record: dict) -> Path:
+    """Write a run record to a temporary file, then rename it into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record, indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def read_records(results_dir: Path) -> list[dict]:
+    """Every run record under ``results_dir`` (files that are not run records are skipped)."""
+    records = []
+    for path in sorted(Path(results_dir).rglob("seed-*.json")):
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if isinstance(record, dict) and all(k in record for k in REQUIRED_KEYS):
+            records.append(record)
+    return records
+
+
+def package_versions() -> dict:
+    """Versions of Python and the packages a result depends on, and the suite's git commit."""
+    versions = {"python": platform.python_version()}
+    for name in ("torch", "gymnasium", "mujoco", "minari", "numpy", "offirl-bench"):
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = None
+    versions["git_commit"] = git_commit()
+    return versions
+
+
+def git_commit() -> str | None:
+    """The commit of the suite's checkout, with ``+dirty`` if it has uncommitted changes; ``None`` outside git."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit + ("+dirty" if dirty else "")

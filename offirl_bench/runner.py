@@ -1,0 +1,103 @@
+"""One benchmark run: task, data, agent, offline training, evaluation, run record."""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from offirl_bench.agents import has_cost, resolve_agent, uses_true_reward
+from offirl_bench.config import config_identity, make_config
+from offirl_bench.data import dataset_checksums, load_offline_data, task_reference_scores
+from offirl_bench.errors import UserError
+from offirl_bench.evaluate import evaluate
+from offirl_bench.logger import Logger
+from offirl_bench.nn import resolve_device
+from offirl_bench.results import (DEFAULT_RESULTS_DIR, SCHEMA_VERSION, package_versions, record_path, run_label,
+                                  write_record)
+from offirl_bench.reward_quality import reward_quality
+from offirl_bench.tasks import get_task
+
+
+@dataclass
+class RunRequest:
+    """What ``offirl-bench eval`` was asked to do, for one seed."""
+
+    agent: str
+    task: str
+    seed: int = 0
+    budget: str = "standard"
+    overrides: list[str] = field(default_factory=list)
+    out_dir: Path = DEFAULT_RESULTS_DIR
+    device: str = "auto"
+    resume: bool = False
+    overwrite: bool = False
+    tensorboard: bool = False
+    quiet: bool = False
+    use_cache: bool = True
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python, NumPy and torch."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def run(request: RunRequest) -> tuple[Path, dict]:
+    """Train and evaluate one agent on one task with one seed; returns the record's path and the record."""
+    task = get_task(request.task)
+    agent_cls = resolve_agent(request.agent)
+    config = make_config(agent_cls.Config, request.budget, request.overrides)
+    label = run_label(agent_name(request.agent), request.budget, config_identity(config, request.budget))
+    path = record_path(request.out_dir, task.id, label, request.seed)
+    if path.exists() and not (request.resume or request.overwrite):
+        raise UserError(f"{path} exists; pass --overwrite to replace it or --resume to continue its run")
+    device = resolve_device(request.device)
+    seed_everything(request.seed)
+    true_reward = uses_true_reward(agent_cls)
+    data = load_offline_data(task, with_rewards=true_reward)
+    ref_min, ref_max = task_reference_scores(task)
+    run_dir = path.with_suffix("")
+    logger = Logger(run_dir, resume=request.resume, tensorboard=request.tensorboard, quiet=request.quiet,
+                    use_cache=request.use_cache)
+    agent = agent_cls(config, seed=request.seed, device=str(device))
+    started = time.perf_counter()
+    try:
+        agent.fit(data, logger=logger)
+    finally:
+        logger.close()
+    train_s = time.perf_counter() - started
+    agent.save(run_dir / "agent.pt")
+    _say(request, f"evaluating on {task.env_id}: {task.protocol.episodes} episodes")
+    final = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max)
+    record = {
+        "schema_version": SCHEMA_VERSION, "agent": agent_name(request.agent), "agent_spec": request.agent,
+        "label": label, "task": task.id, "seed": request.seed, "budget": request.budget,
+        "config": dataclasses.asdict(config), "config_identity": config_identity(config, request.budget),
+        "uses_true_reward": true_reward, "env_id": task.env_id,
+        "datasets": dataset_checksums(task),
+        "reference_scores": {"ref_min_score": ref_min, "ref_max_score": ref_max},
+        "protocol": dataclasses.asdict(task.protocol), "final": final,
+        "reward_quality": reward_quality(agent.cost, task) if has_cost(agent) else None,
+        "extras": getattr(agent, "run_extras", lambda: {})(),
+        "device": str(device), "train_s": train_s, "wall_s": time.perf_counter() - started,
+        "versions": package_versions(),
+    }
+    return write_record(path, record), record
+
+
+def agent_name(spec: str) -> str:
+    """A short name for an agent spec: the entry-point name, or the class name of a path."""
+    return spec.rpartition(":")[2].lower() if ":" in spec else spec
+
+
+def _say(request: RunRequest, line: str) -> None:
+    if not request.quiet:
+        print(f"offirl-bench: {line}", file=sys.stderr)

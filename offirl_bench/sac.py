@@ -1,0 +1,121 @@
+"""Soft actor-critic: the one SAC update that the online behaviour-policy trainer
+and the offline COMBO learner share.
+
+The twin critics are one :class:`EnsembleMLP` with two members; every optimiser
+is fused Adam; metrics stay on the device as tensors until the caller asks.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import nn
+
+from offirl_bench.nn import EnsembleMLP, SquashedGaussianActor, fused_adam
+
+CriticRegulariser = Callable[["SAC", dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict]]
+
+
+@dataclass
+class SACConfig:
+    """Hyper-parameters of one SAC learner."""
+
+    hidden: int = 256
+    """Units in each hidden layer of the actor and the critics."""
+    layers: int = 2
+    """Hidden layers of the actor and the critics."""
+    actor_lr: float = 3e-4
+    """Learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Learning rate of the critics."""
+    alpha_lr: float = 3e-4
+    """Learning rate of the entropy temperature."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak factor of the target critics."""
+    init_alpha: float = 1.0
+    """Initial entropy temperature."""
+
+
+class SAC(nn.Module):
+    """Actor, twin critics, target critics and automatic temperature (target entropy ``-|A|``)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig,
+                 action_low: torch.Tensor | None = None, action_high: torch.Tensor | None = None):
+        super().__init__()
+        self.config = config
+        self.actor = SquashedGaussianActor(obs_dim, act_dim, config.hidden, config.layers, action_low, action_high)
+        self.critic = EnsembleMLP(2, obs_dim + act_dim, 1, config.hidden, config.layers)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.tensor(float(config.init_alpha)).log())
+        self.target_entropy = -float(act_dim)
+        self.actor_opt = fused_adam(self.actor.parameters(), config.actor_lr)
+        self.critic_opt = fused_adam(self.critic.parameters(), config.critic_lr)
+        self.alpha_opt = fused_adam([self.log_alpha], config.alpha_lr)
+
+    def q_values(self, obs: torch.Tensor, action: torch.Tensor, target: bool = False) -> torch.Tensor:
+        """Both critics' values, shape ``(2, batch)``; obs and action may carry a leading member axis."""
+        net = self.critic_target if target else self.critic
+        return net(torch.cat([obs, action], dim=-1)).squeeze(-1)
+
+    def update(self, batch: dict[str, torch.Tensor],
+               critic_regulariser: CriticRegulariser | None = None) -> dict[str, torch.Tensor]:
+        """One gradient step on critics, actor and temperature from ``batch``.
+
+        ``batch`` holds ``obs``, ``action``, ``reward``, ``next_obs`` and ``done``.
+        ``critic_regulariser(sac, batch, q)`` may add a term to the critic loss
+        (COMBO's conservative term); it returns the term and its metrics.
+        """
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            next_action, next_logp = self.actor.sample(batch["next_obs"])
+            next_q = self.q_values(batch["next_obs"], next_action, target=True).min(0).values
+            target = batch["reward"] + self.config.gamma * (1 - batch["done"]) * (next_q - alpha * next_logp)
+        q = self.q_values(batch["obs"], batch["action"])
+        critic_loss = (q - target).pow(2).mean(1).sum()
+        metrics: dict[str, torch.Tensor] = {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
+        if critic_regulariser is not None:
+            extra, extra_metrics = critic_regulariser(self, batch, q)
+            critic_loss = critic_loss + extra
+            metrics.update(extra_metrics)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        action, logp = self.actor.sample(batch["obs"])
+        self.critic.requires_grad_(False)
+        actor_q = self.q_values(batch["obs"], action).min(0).values
+        self.critic.requires_grad_(True)
+        actor_loss = (alpha * logp - actor_q).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+        self._update_target()
+        metrics.update(actor_loss=actor_loss.detach(), alpha=alpha, entropy=-logp.detach().mean())
+        return metrics
+
+    @torch.no_grad()
+    def _update_target(self) -> None:
+        online = list(self.critic.parameters())
+        target = list(self.critic_target.parameters())
+        torch._foreach_lerp_(target, online, self.config.tau)
+
+    def optimiser_state(self) -> dict:
+        """The three optimisers' states, for a resumable checkpoint."""
+        return {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict(),
+                "alpha": self.alpha_opt.state_dict()}
+
+    def load_optimiser_state(self, state: dict) -> None:
+        """Restore what :meth:`optimiser_state` returned."""
+        self.actor_opt.load_state_dict(state["actor"])
+        self.critic_opt.load_state_dict(state["critic"])
+        self.alpha_opt.load_state_dict(state["alpha"])

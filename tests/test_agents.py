@@ -1,0 +1,68 @@
+"""One conformance test run over every registered agent, plus agent resolution."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offirl_bench.agents import registered_agents, resolve_agent, uses_true_reward
+from offirl_bench.config import make_config
+from offirl_bench.data import load_offline_data
+from offirl_bench.errors import UserError
+from offirl_bench.logger import Logger
+from offirl_bench.tasks import get_task
+
+AGENTS = sorted(registered_agents())
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "linear_agent.py"
+
+
+def fit_smoke(name, data, run_dir, seed=0):
+    cls = resolve_agent(name)
+    agent = cls(make_config(cls.Config, "smoke"), seed=seed, device="cpu")
+    logger = Logger(run_dir, quiet=True)
+    agent.fit(data, logger=logger)
+    logger.close()
+    return agent
+
+
+@pytest.fixture(scope="module")
+def mixed_data(tiny_suite):
+    return {True: load_offline_data(get_task("hopper-mixed"), with_rewards=True),
+            False: load_offline_data(get_task("hopper-mixed"), with_rewards=False)}
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_agent_conformance(name, mixed_data, tmp_path):
+    cls = resolve_agent(name)
+    data = mixed_data[uses_true_reward(cls)]
+    agent = fit_smoke(name, data, tmp_path / "a")
+    obs = data.exploratory.obs[:17]
+    actions = agent.act(obs)
+    assert actions.shape == (17, data.act_dim)
+    assert np.all(actions >= data.action_low) and np.all(actions <= data.action_high)
+    agent.save(tmp_path / "agent.pt")
+    loaded = cls.load(tmp_path / "agent.pt", device="cpu")
+    assert np.array_equal(loaded.act(obs), actions)
+    again = fit_smoke(name, data, tmp_path / "b")
+    assert np.array_equal(again.act(obs), actions), "a fixed seed must give the same agent"
+    if callable(getattr(agent, "cost", None)):
+        cost = agent.cost(obs, data.exploratory.action[:17])
+        assert cost.shape == (17,) and np.all((cost >= 0) & (cost <= 1))
+
+
+def test_reference_agents_are_registered():
+    assert {"bc"} <= set(AGENTS)
+    assert not uses_true_reward(resolve_agent("bc"))
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("bcc", "did you mean bc"), ("nosuchmodule:X", "cannot import"), ("examples/nothere.py:X", "does not exist"),
+    (f"{EXAMPLE}:Nope", "has no class"), ("offirl_bench.tasks:TaskSpec", "is not an agent")])
+def test_bad_agent_specs(spec, message):
+    with pytest.raises(UserError, match=message):
+        resolve_agent(spec)
+
+
+def test_example_file_agent_resolves():
+    cls = resolve_agent(f"{EXAMPLE}:LinearAgent")
+    assert cls.__name__ == "LinearAgent"

@@ -1,0 +1,164 @@
+"""The command line as a user meets it: listings, runs, records, the leaderboard, bad input."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from offirl_bench.cli import main
+from offirl_bench.results import REQUIRED_KEYS
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "linear_agent.py"
+
+REPLAY_AGENTS = textwrap.dedent('''
+    import os
+    from dataclasses import dataclass
+    from typing import ClassVar
+    import numpy as np
+    import torch
+    from offirl_bench.nn import load_actor
+
+    @dataclass
+    class Config:
+        """No knobs."""
+        BUDGETS: ClassVar[dict] = {"smoke": {}, "standard": {}, "paper": {}}
+
+    class Base:
+        Config = Config
+        def __init__(self, config, *, seed=0, device="cpu"):
+            self.rng = np.random.default_rng(seed)
+        def fit(self, data, *, logger):
+            self.low, self.high = data.action_low, data.action_high
+        def save(self, path):
+            open(path, "w").write("stateless")
+        @classmethod
+        def load(cls, path, device="cpu"):
+            return cls(Config())
+
+    class RandomActions(Base):
+        """Uniform random actions."""
+        def act(self, obs):
+            return self.rng.uniform(self.low, self.high, size=(len(obs), len(self.low))).astype(np.float32)
+
+    class ExpertCopy(Base):
+        """Replays the expert checkpoint of the dataset recipe."""
+        def fit(self, data, *, logger):
+            path = os.path.join(os.environ["OFFIRL_BENCH_DATASETS_DIR"], "policies/hopper/expert.pt")
+            self.actor, _ = load_actor(path)
+        def act(self, obs):
+            with torch.no_grad():
+                return self.actor.deterministic(torch.as_tensor(obs)).numpy()
+''')
+
+
+@pytest.fixture
+def replay_file(tmp_path):
+    path = tmp_path / "replay_agents.py"
+    path.write_text(REPLAY_AGENTS)
+    return path
+
+
+def run_cli(*args):
+    return main([str(a) for a in args])
+
+
+def test_tasks_and_agents_listings(capsys):
+    assert run_cli("tasks") == 0
+    out = capsys.readouterr().out
+    assert "hopper-mixed" in out and "ant-random" in out and "Hopper-v5" in out
+    assert run_cli("agents") == 0
+    out = capsys.readouterr().out
+    assert "bc " in out and "true reward" in out
+
+
+def test_file_agent_gets_a_complete_run_record(tiny_suite, tmp_path, capsys):
+    assert run_cli("eval", "--agent", f"{EXAMPLE}:LinearAgent", "--task", "hopper-mixed", "--out", tmp_path) == 0
+    out = capsys.readouterr().out
+    record_path = tmp_path / "hopper-mixed" / "linearagent" / "seed-0.json"
+    assert str(record_path) in out and "normalised score" in out
+    record = json.loads(record_path.read_text())
+    assert set(REQUIRED_KEYS) <= set(record)
+    assert record["uses_true_reward"] is False
+    assert len(record["final"]["returns"]) == 10
+    assert set(record["datasets"]) == {"offirl/hopper/expert-v0", "offirl/hopper/medium-v0", "offirl/hopper/random-v0"}
+    assert (tmp_path / "hopper-mixed" / "linearagent" / "seed-0" / "metrics-train.csv").exists()
+
+
+def test_random_scores_about_0_and_expert_copy_about_100(tiny_suite, replay_file, tmp_path):
+    scores = {}
+    for cls in ("RandomActions", "ExpertCopy"):
+        assert run_cli("eval", "--agent", f"{replay_file}:{cls}", "--task", "hopper-random", "--out", tmp_path) == 0
+        record = json.loads((tmp_path / "hopper-random" / cls.lower() / "seed-0.json").read_text())
+        scores[cls] = record["final"]["normalized_score"]
+    assert abs(scores["RandomActions"]) < 15
+    assert abs(scores["ExpertCopy"] - 100) < 15
+
+
+def test_existing_record_is_not_overwritten(tiny_suite, tmp_path, capsys):
+    args = ("eval", "--agent", f"{EXAMPLE}:LinearAgent", "--task", "hopper-medium", "--out", tmp_path)
+    assert run_cli(*args) == 0
+    path = tmp_path / "hopper-medium" / "linearagent" / "seed-0.json"
+    before = path.read_text()
+    capsys.readouterr()
+    assert run_cli(*args) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert path.read_text() == before
+
+
+@pytest.mark.parametrize("args, message", [
+    (["eval", "--agent", "bc", "--task", "hoper-mixed"], "did you mean hopper-mixed"),
+    (["eval", "--agent", "bcc", "--task", "hopper-mixed"], "unknown agent"),
+    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "huge"], "unknown budget"),
+    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updatez=3"], "did you mean updates"),
+    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updates=many"], "expected int"),
+    (["eval", "--agent", "offirl_bench.tasks:TaskSpec", "--task", "hopper-mixed"], "is not an agent"),
+    (["leaderboard", "--results", "/nonexistent/results"], "no run records"),
+])
+def test_bad_input_is_one_line_and_exit_2(tiny_suite, args, message, capsys):
+    assert run_cli(*args) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_unreadable_agent_checkpoint_is_one_line(tmp_path):
+    from offirl_bench.errors import UserError
+    from baselines.bc import BC
+
+    bad = tmp_path / "agent.pt"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(UserError, match="cannot load agent checkpoint"):
+        BC.load(bad)
+
+
+def test_bc_resumes_from_its_checkpoint(tiny_suite, tmp_path):
+    base = ("eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "smoke", "--seed", "3")
+    assert run_cli(*base, "--out", tmp_path / "full") == 0
+    full = json.loads((tmp_path / "full/hopper-mixed/bc@smoke/seed-3.json").read_text())
+    partial = tmp_path / "part/hopper-mixed/bc@smoke/seed-3"
+    partial.mkdir(parents=True)
+    (tmp_path / "full/hopper-mixed/bc@smoke/seed-3/checkpoint.pt").rename(partial / "checkpoint.pt")
+    assert run_cli(*base, "--out", tmp_path / "part", "--resume") == 0
+    resumed = json.loads((tmp_path / "part/hopper-mixed/bc@smoke/seed-3.json").read_text())
+    assert resumed["final"]["returns"] == full["final"]["returns"]
+
+
+def test_leaderboard_is_rebuilt_from_records(tiny_suite, tmp_path):
+    for task in ("hopper-mixed", "hopper-medium", "hopper-random"):
+        assert run_cli("eval", "--agent", "bc", "--task", task, "--budget", "smoke", "--seed", "0", "1",
+                       "--out", tmp_path / "results") == 0
+    assert run_cli("leaderboard", "--results", tmp_path / "results", "--out", tmp_path / "board") == 0
+    text = (tmp_path / "board" / "LEADERBOARD.md").read_text()
+    assert "bc@smoke" in text and "IQM" in text and "(n=2)" in text
+    for figure in ("box-hopper.png", "aggregate.png", "profiles.png"):
+        assert (tmp_path / "board" / "figures" / figure).stat().st_size > 1000
+
+
+def test_console_script_reports_errors_as_one_line():
+    result = subprocess.run([sys.executable, "-m", "offirl_bench.cli", "eval", "--agent", "bc", "--task", "nope"],
+                            capture_output=True, text=True, env={**os.environ})
+    assert result.returncode == 2
+    assert result.stderr.strip().startswith("offirl-bench: error: unknown task 'nope'")

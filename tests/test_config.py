@@ -1,0 +1,56 @@
+"""Budgets and type-checked overrides."""
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import pytest
+
+from offirl_bench.config import config_identity, field_docs, make_config
+from offirl_bench.errors import UserError
+
+
+@dataclass
+class ToyConfig:
+    """A config for the tests."""
+
+    steps: int = 10
+    """How many steps."""
+    rate: float = 0.5
+    """A rate."""
+    flag: bool = False
+    """A switch."""
+    name: str = "x"
+    """A name."""
+    limit: int | None = None
+    """An optional limit."""
+
+    BUDGETS: ClassVar[dict] = {"smoke": {"steps": 1}, "standard": {}, "paper": {"steps": 100}}
+
+
+def test_budget_then_overrides():
+    config = make_config(ToyConfig, "smoke", ["rate=0.25", "flag=true", "name=y", "limit=3"])
+    assert config == ToyConfig(steps=1, rate=0.25, flag=True, name="y", limit=3)
+    assert make_config(ToyConfig, "standard", ["limit=none"]).limit is None
+
+
+@pytest.mark.parametrize("override, message", [
+    ("step=3", "did you mean steps"), ("steps=3.5", "expected int"), ("flag=maybe", "expected bool"),
+    ("steps", "key=value")])
+def test_bad_overrides_are_user_errors(override, message):
+    with pytest.raises(UserError, match=message):
+        make_config(ToyConfig, "standard", [override])
+
+
+def test_unknown_budget():
+    with pytest.raises(UserError, match="unknown budget"):
+        make_config(ToyConfig, "huge")
+
+
+def test_identity_is_what_differs_from_the_budget():
+    config = make_config(ToyConfig, "paper", ["rate=0.1"])
+    assert config_identity(config, "paper") == {"rate": 0.1}
+    assert config_identity(make_config(ToyConfig, "paper"), "paper") == {}
+
+
+def test_field_docs_are_read_from_the_source():
+    assert field_docs(ToyConfig)["rate"] == "A rate."

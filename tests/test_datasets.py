@@ -1,0 +1,117 @@
+"""The dataset builder, the loader and the reward rule, on tiny datasets made on the fly."""
+
+import json
+
+import minari
+import numpy as np
+import pytest
+
+from conftest import TINY_EXPERT_EPISODES, TINY_STEPS, make_tiny_recipe
+from offirl_bench.data import ensure_datasets, load_offline_data
+from offirl_bench.dataset_builder import build_env_datasets, dataset_sha256, load_recipes
+from offirl_bench.errors import UserError
+from offirl_bench.tasks import get_task
+
+
+def test_built_datasets_are_minari_datasets_with_reference_scores(tiny_suite):
+    for dataset_id in ("offirl/hopper/expert-v0", "offirl/hopper/medium-v0", "offirl/hopper/random-v0"):
+        dataset = minari.load_dataset(dataset_id)
+        meta = dataset.storage.metadata
+        assert meta["ref_min_score"] < meta["ref_max_score"]
+        assert dataset_sha256(dataset) == tiny_suite["entries"][dataset_id]["sha256"]
+    assert minari.load_dataset("offirl/hopper/expert-v0").total_episodes == TINY_EXPERT_EPISODES
+    assert minari.load_dataset("offirl/hopper/random-v0").total_steps >= TINY_STEPS
+    manifest = json.loads((tiny_suite["datasets_dir"] / "manifest.json").read_text())
+    entry = manifest["offirl/hopper/medium-v0"]
+    assert {"env_id", "kind", "episodes", "steps", "mean_return", "ref_min_score", "ref_max_score", "sha256",
+            "checkpoint"} <= set(entry)
+
+
+def test_episodes_are_complete_and_consistent(tiny_suite):
+    for episode in minari.load_dataset("offirl/hopper/random-v0").iterate_episodes():
+        assert len(episode.observations) == len(episode.actions) + 1
+        assert episode.terminations[-1] or episode.truncations[-1]
+        assert not (episode.terminations[:-1].any() or episode.truncations[:-1].any())
+
+
+def test_build_is_deterministic(empty_store):
+    make_tiny_recipe(empty_store / "datasets")
+    first = build_env_datasets("hopper", steps=300, kinds=("medium",))
+    second = build_env_datasets("hopper", steps=300, kinds=("medium",))
+    assert first == second
+    assert not (empty_store / "datasets" / "manifest.json").exists(), "reduced copies stay out of the manifest"
+
+
+def test_missing_dataset_is_built_on_first_use(empty_store, capsys):
+    make_tiny_recipe(empty_store / "datasets")
+    ensure_datasets(("offirl/hopper/random-v0",))
+    assert "offirl/hopper/random-v0" in minari.list_local_datasets()
+    assert "building dataset offirl/hopper/random-v0" in capsys.readouterr().err
+
+
+def test_unknown_dataset_without_network_is_one_clear_error(empty_store, monkeypatch):
+    def offline(dataset_id):
+        raise ConnectionError("no network")
+
+    monkeypatch.setattr(minari, "download_dataset", offline)
+    with pytest.raises(UserError, match="could not be downloaded"):
+        ensure_datasets(("mujoco/hopper/expert-v0",))
+
+
+def test_corrupt_dataset_is_one_clear_error(tiny_suite, tmp_path, monkeypatch):
+    import shutil
+
+    store = tmp_path / "store"
+    shutil.copytree(tiny_suite["store"], store)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(store))
+    data_file = next((store / "offirl" / "hopper" / "medium-v0" / "data").iterdir())
+    data_file.write_bytes(b"not an hdf5 file")
+    with pytest.raises(UserError, match="offirl/hopper/medium-v0 is unreadable"):
+        load_offline_data(get_task("hopper-medium"))
+
+
+def test_offline_data_layout(tiny_suite):
+    data = load_offline_data(get_task("hopper-mixed"))
+    assert len(data.expert.episode_starts) == 10
+    assert data.obs_dim == 11 and data.act_dim == 3
+    for part in (data.expert, data.exploratory):
+        assert part.obs.dtype == np.float32 and part.action.dtype == np.float32
+        assert part.obs.shape == part.next_obs.shape
+        assert (part.timestep[part.episode_id != np.roll(part.episode_id, 1)] == 0).all()
+    medium = minari.load_dataset("offirl/hopper/medium-v0").total_steps
+    random = minari.load_dataset("offirl/hopper/random-v0").total_steps
+    assert len(data.exploratory) == medium + random
+    assert len(data.all()) == len(data.expert) + len(data.exploratory)
+
+
+def _all_arrays(obj, seen=None):
+    """Every numpy array reachable from an object's attributes."""
+    seen = seen if seen is not None else set()
+    if id(obj) in seen:
+        return []
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        return [obj]
+    children = vars(obj).values() if hasattr(obj, "__dict__") else obj if isinstance(obj, (list, tuple)) else []
+    return [a for child in children for a in _all_arrays(child, seen)]
+
+
+def test_reward_rule_no_reward_anywhere_unless_declared(tiny_suite):
+    task = get_task("hopper-mixed")
+    data = load_offline_data(task, with_rewards=False)
+    assert data.expert.reward is None and data.exploratory.reward is None and not data.has_rewards
+    rewards = np.concatenate([np.asarray(e.rewards, dtype=np.float32) for i in task.datasets
+                              for e in minari.load_dataset(i).iterate_episodes()])
+    reward_values = set(np.round(rewards, 5))
+    for array in _all_arrays(data):
+        if array.ndim == 1 and array.dtype == np.float32 and len(array) > 50:
+            overlap = len(set(np.round(array, 5)) & reward_values) / len(set(np.round(array, 5)))
+            assert overlap < 0.5, "an array handed to the agent looks like the rewards"
+    with_rewards = load_offline_data(task, with_rewards=True)
+    assert with_rewards.has_rewards and with_rewards.exploratory.reward is not None
+
+
+def test_recipes_are_read(tiny_suite):
+    recipes = load_recipes()
+    assert recipes["offirl/hopper/random-v0"].policy == "random"
+    assert recipes["offirl/hopper/expert-v0"].episodes == TINY_EXPERT_EPISODES

@@ -1,0 +1,33 @@
+"""The one evaluation protocol."""
+
+import numpy as np
+import pytest
+
+from offirl_bench.evaluate import EvalProtocol, episode_returns, evaluate, normalized_score
+
+
+def zero_policy(obs):
+    return np.zeros((len(obs), 3), dtype=np.float32)
+
+
+def test_every_episode_runs_to_its_end_in_seed_order():
+    seeds = [5, 6, 7, 8, 9]
+    returns, lengths = episode_returns(zero_policy, "Hopper-v5", {}, seeds, num_envs=2)
+    one_by_one = [episode_returns(zero_policy, "Hopper-v5", {}, [s], num_envs=1) for s in seeds]
+    assert np.allclose(returns, [r[0][0] for r in one_by_one])
+    assert list(lengths) == [r[1][0] for r in one_by_one]
+    assert len(set(lengths)) > 1, "episodes of different lengths must all be counted"
+
+
+def test_evaluation_is_deterministic_and_normalised():
+    protocol = EvalProtocol(episodes=4, first_seed=100, num_envs=3)
+    first = evaluate(zero_policy, "Hopper-v5", {}, protocol, ref_min=0.0, ref_max=200.0)
+    second = evaluate(zero_policy, "Hopper-v5", {}, protocol, ref_min=0.0, ref_max=200.0)
+    assert first == second
+    assert first["normalized_score"] == pytest.approx(first["mean_return"] / 2)
+
+
+def test_normalised_score_is_d4rl_formula():
+    assert normalized_score(-20.0, -20.0, 180.0) == 0.0
+    assert normalized_score(180.0, -20.0, 180.0) == 100.0
+    assert normalized_score(80.0, -20.0, 180.0) == 50.0
