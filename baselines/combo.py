@@ -149,7 +149,8 @@ class ComboLearner:
         self.model_buffer = ModelBuffer(capacity, obs_dim, act_dim, device)
         self.terminated = termination_fn(env_id)
         self.beta = config.beta if config.beta >= 0 else BETA_BY_ENV.get(env_id.split("-")[0], 5.0)
-        low, high = torch.as_tensor(action_low, device=device), torch.as_tensor(action_high, device=device)
+        low = torch.as_tensor(action_low, dtype=torch.float32, device=device)
+        high = torch.as_tensor(action_high, dtype=torch.float32, device=device)
         self.action_low, self.action_range = low, high - low
         self.uniform_log_density = -torch.log(high - low).sum()
         self.updates = 0
@@ -261,6 +262,7 @@ class ModelBasedAgent(TorchAgent):
             self.model_report["rollout_error"] = rollout_error(self.model, everything, data.env_id,
                                                                starts=self.config.model_error_starts, seed=self.seed)
         self.model_report["wall_s"] = time.perf_counter() - started
+        torch.manual_seed(self.seed + 1)  # the same learner whether the ensemble was trained or cached
         self.learner = ComboLearner(self.config, everything, self.model, data.env_id, data.action_low,
                                     data.action_high, generator, self.device)
         self._sac = self.learner.sac

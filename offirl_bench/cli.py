@@ -40,6 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(commands)
     _add_leaderboard(commands)
     _add_datasets(commands)
+    bench = commands.add_parser("bench", help="measure update rates beside the matrix-multiply limit")
+    bench.add_argument("--repeats", type=int, default=5, help="timed blocks per case (the median is reported)")
+    bench.add_argument("--out", type=Path, help="also write the rows as JSON")
+    _add_threads(bench)
+    bench.set_defaults(func=cmd_bench)
     return parser
 
 
@@ -155,6 +160,25 @@ def cmd_eval(args) -> None:
         print(f"{record['task']}  {record['label']}  seed {seed}: normalised score {final['normalized_score']:.1f} "
               f"(return {final['mean_return']:.1f} ± {final['std_return']:.1f} over {len(final['returns'])} episodes)"
               f"  -> {path}")
+
+
+def cmd_bench(args) -> None:
+    """Run every registered benchmark (the ``offirl_bench.benchmarks`` entry points)."""
+    import json
+    import torch
+    from importlib.metadata import entry_points
+
+    _set_threads(args)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    rows = []
+    for entry in entry_points(group="offirl_bench.benchmarks"):
+        for row in entry.load()(repeats=args.repeats):
+            rows.append(row)
+            print(f"{row['case']:<58} {row['updates_per_s']:8.1f} updates/s   matmul limit "
+                  f"{row['matmul_limit_per_s']:8.1f}/s ({row['gflop_per_update']:.2f} GFLOP/update, "
+                  f"{row['matmul_gflops']:.0f} GFLOP/s)")
+    if args.out:
+        args.out.write_text(json.dumps(rows, indent=2) + "\n")
 
 
 def cmd_leaderboard(args) -> None:

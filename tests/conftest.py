@@ -54,7 +54,8 @@ def tiny_suite(tmp_path_factory):
     from offirl_bench.dataset_builder import build_env_datasets
 
     root = tmp_path_factory.mktemp("suite")
-    saved = {k: os.environ.get(k) for k in ("MINARI_DATASETS_PATH", "OFFIRL_BENCH_DATASETS_DIR")}
+    saved = {k: os.environ.get(k) for k in ("MINARI_DATASETS_PATH", "OFFIRL_BENCH_DATASETS_DIR", "OFFIRL_BENCH_CACHE")}
+    os.environ["OFFIRL_BENCH_CACHE"] = str(root / "cache")
     os.environ["MINARI_DATASETS_PATH"] = str(root / "minari")
     os.environ["OFFIRL_BENCH_DATASETS_DIR"] = str(root / "datasets")
     make_tiny_recipe(root / "datasets")
@@ -72,6 +73,7 @@ def empty_store(tmp_path, monkeypatch):
     """A fresh, empty Minari store and datasets folder for one test."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     monkeypatch.setenv("OFFIRL_BENCH_DATASETS_DIR", str(tmp_path / "datasets"))
+    monkeypatch.setenv("OFFIRL_BENCH_CACHE", str(tmp_path / "cache"))
     (tmp_path / "datasets").mkdir()
     return tmp_path
 

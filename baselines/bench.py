@@ -1,0 +1,115 @@
+"""``offirl-bench bench``: update rates of the COMBO learner and of dynamics training, beside the limit
+that the machine's measured matrix-multiply throughput sets.
+
+Registered through the ``offirl_bench.benchmarks`` entry-point group, so the
+suite's command line runs it without importing the baselines itself.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from baselines.combo import ComboConfig, ComboLearner
+from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+from offirl_bench.data import Transitions
+from offirl_bench.nn import fused_adam
+
+OBS_DIM, ACT_DIM, ROWS = 11, 3, 20_000
+
+
+def synthetic_hopper_data(rows: int = ROWS, seed: int = 0) -> Transitions:
+    """Random transitions of Hopper's shapes (the speed of an update does not depend on the values)."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(rows, OBS_DIM)).astype(np.float32)
+    obs[:, 0] = 1.25
+    return Transitions(obs=obs, action=rng.uniform(-1, 1, (rows, ACT_DIM)).astype(np.float32),
+                       next_obs=obs + 0.01, terminated=np.zeros(rows, bool), truncated=np.zeros(rows, bool),
+                       timestep=np.zeros(rows, np.int64), episode_id=np.zeros(rows, np.int64),
+                       episode_starts=obs[:1], reward=rng.normal(size=rows).astype(np.float32))
+
+
+def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
+    """Measured float32 matrix-multiply throughput (GFLOP/s), median of ``repeats`` square products."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2 * size ** 3 / statistics.median(times) / 1e9
+
+
+def rate(step, repeats: int = 5, per_repeat: int = 30, warmup: int = 10) -> float:
+    """Median calls per second of ``step`` over ``repeats`` timed blocks."""
+    for _ in range(warmup):
+        step()
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(per_repeat):
+            step()
+        rates.append(per_repeat / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def flops_of(step) -> int:
+    """Floating-point operations of one call, counted by torch."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        step()
+    return counter.get_total_flops()
+
+
+def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10):
+    """One COMBO learner update at the given sizes (model rollouts every 1000 updates, as in the paper)."""
+    data = synthetic_hopper_data()
+    config = ComboConfig(hidden=hidden, layers=layers, batch_size=batch, cql_samples=samples,
+                         rollout_every=1000, rollout_batch=5000)
+    model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(), with_reward=True)
+    learner = ComboLearner(config, data, model, "Hopper-v5", -np.ones(ACT_DIM), np.ones(ACT_DIM),
+                           torch.Generator().manual_seed(0), torch.device("cpu"))
+    learner.rollout()
+    learner.updates = 1
+    return lambda: learner.update(lambda b: b["true_reward"])
+
+
+def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 256):
+    """One dynamics-ensemble update at the given sizes."""
+    config = DynamicsConfig(members=members, hidden=hidden, layers=layers, batch_size=batch)
+    model = DynamicsEnsemble(OBS_DIM, ACT_DIM, config, with_reward=True)
+    optimiser = fused_adam(model.parameters(), config.lr)
+    obs, action = torch.randn(members, batch, OBS_DIM), torch.randn(members, batch, ACT_DIM)
+    target = torch.randn(members, batch, OBS_DIM + 1)
+
+    def step():
+        loss = model.loss(obs, action, target)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+
+    return step
+
+
+CASES = {
+    "combo learner, paper sizes (3x64, batch 512, 10 actions)": lambda: combo_learner_step(64, 3, 512),
+    "combo learner, 3x256, batch 256, 10 actions": lambda: combo_learner_step(256, 3, 256),
+    "dynamics, 7 x 4x200, batch 256 per member": lambda: dynamics_step(200),
+    "dynamics, 7 x 4x256, batch 256 per member": lambda: dynamics_step(256),
+}
+
+
+def run_benchmarks(repeats: int = 5) -> list[dict]:
+    """Measure every case; returns one row each with the median rate and the matmul-bound rate."""
+    peak = matmul_gflops()
+    rows = []
+    for name, make in CASES.items():
+        step = make()
+        flops = flops_of(step)
+        rows.append({"case": name, "updates_per_s": rate(step, repeats=repeats), "gflop_per_update": flops / 1e9,
+                     "matmul_limit_per_s": peak * 1e9 / flops, "matmul_gflops": peak})
+    return rows

@@ -1,0 +1,113 @@
+"""Learned costs: the cost network and the agents that hand ``-cost`` to the COMBO learner."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from baselines.combo import ComboConfig, ModelBasedAgent
+from offirl_bench.data import OfflineData
+from offirl_bench.logger import Logger
+from offirl_bench.nn import fused_adam, mlp
+
+
+class CostNetwork(nn.Module):
+    """``c(s, a) in (0, 1)``: an MLP on ``concat(s, a)`` with a sigmoid (``logits`` gives the pre-sigmoid value)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, layers: int):
+        super().__init__()
+        self.net = mlp(obs_dim + act_dim, 1, hidden, layers)
+
+    def logits(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The cost before the sigmoid, shape ``(batch,)``."""
+        return self.net(torch.cat([obs, action], -1)).squeeze(-1)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.logits(obs, action))
+
+
+@dataclass
+class LearnedCostConfig(ComboConfig):
+    """The COMBO learner plus a cost classifier learned once before it."""
+
+    cost_hidden: int = 32
+    """Units per hidden layer of the cost network."""
+    cost_layers: int = 2
+    """Hidden layers of the cost network."""
+    cost_lr: float = 1e-4
+    """Learning rate of the cost network."""
+    cost_batch_size: int = 512
+    """Expert and exploratory transitions per cost update (each)."""
+    cost_updates: int = 10_000
+    """Cost-network updates before the learner starts."""
+
+
+class LearnedCostAgent(ModelBasedAgent):
+    """A model-based agent whose reward is ``-c(s, a)`` for a cost learned from the data, never from rewards."""
+
+    uses_true_reward = False
+
+    def build(self, dims: dict) -> None:
+        """The actor and the cost network."""
+        super().build(dims)
+        self.cost_net = CostNetwork(dims["obs_dim"], dims["act_dim"], self.config.cost_hidden,
+                                    self.config.cost_layers).to(self.device)
+
+    def modules(self) -> dict:
+        """The actor and the cost network."""
+        return {"actor": self._sac.actor, "cost": self.cost_net}
+
+    def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``-c(s, a)``, computed when the batch is drawn."""
+        with torch.no_grad():
+            return -self.cost_net(batch["obs"], batch["action"])
+
+    @torch.no_grad()
+    def cost(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """The learned cost of a batch of state-action pairs, in [0, 1]."""
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        action_t = torch.as_tensor(np.asarray(action, dtype=np.float32), device=self.device)
+        return self.cost_net(obs_t, action_t).cpu().numpy()
+
+    def checkpoint_extras(self) -> dict:
+        """The cost network, so a resumed run does not learn it again."""
+        return {"cost": self.cost_net.state_dict()}
+
+    def prepare_reward(self, data: OfflineData, logger: Logger, checkpoint: dict | None) -> None:
+        """Learn the cost (or restore it from the checkpoint)."""
+        if checkpoint is not None:
+            self.cost_net.load_state_dict(checkpoint["cost"])
+            return
+        expert = self.cost_tensors(data.expert)
+        exploratory = self.cost_tensors(data.exploratory)
+        optimiser = fused_adam(self.cost_net.parameters(), self.config.cost_lr)
+        generator = self.learner.generator
+        bar = logger.progress(self.config.cost_updates, f"{type(self).__name__} cost")
+        for update in range(1, self.config.cost_updates + 1):
+            loss = self.cost_loss(_rows(expert, self.config.cost_batch_size, generator),
+                                  _rows(exploratory, self.config.cost_batch_size, generator))
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            if update % self.config.log_every == 0:
+                logger.log(update, {"cost_loss": loss.item()}, section="cost")
+            bar.update(1)
+        bar.close()
+
+    def cost_tensors(self, part) -> dict[str, torch.Tensor]:
+        """The arrays of one part of the data that the cost loss reads."""
+        return {"obs": torch.as_tensor(part.obs, device=self.device),
+                "action": torch.as_tensor(part.action, device=self.device),
+                "timestep": torch.as_tensor(part.timestep, device=self.device)}
+
+    def cost_loss(self, expert: dict, exploratory: dict) -> torch.Tensor:
+        """The classifier's loss on one expert and one exploratory batch."""
+        raise NotImplementedError
+
+
+def _rows(tensors: dict, batch_size: int, generator: torch.Generator) -> dict:
+    idx = torch.randint(len(tensors["obs"]), (batch_size,), generator=generator, device=generator.device)
+    return {k: v[idx] for k, v in tensors.items()}

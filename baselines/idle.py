@@ -1,0 +1,163 @@
+"""Idle (paper Section 5.1, Algorithm 1): learning a policy's discounted occupancy ``rho_pi^g(s+, a+ | s)`` offline.
+
+The evaluation function ``E(s+, a+ | s) in (0, 1)`` is a classifier whose odds
+``E / (1 - E)`` converge to ``rho(s+, a+ | s) / P_D(s+, a+)``; the generator
+``G(s)`` is a diagonal Gaussian over ``(s+, a+)`` trained to fool it. Losses
+follow ALGORITHMS.md, which corrects the paper's signs and restores the factor
+``g`` in front of ``w_c`` (C-learning's fixed point). Networks work on
+standardised states and actions; :meth:`Idle.generate` returns raw ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, fused_adam, mlp
+
+PolicySampler = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass
+class IdleConfig:
+    """Hyper-parameters of one Idle learner (the paper's appendix values by default)."""
+
+    discount: float = 0.99
+    """The discount ``g`` of the occupancy."""
+    hidden: int = 64
+    """Units per hidden layer of E and G."""
+    layers: int = 3
+    """Hidden layers of E and G."""
+    lr: float = 1e-4
+    """Learning rate of E and G."""
+    batch_size: int = 256
+    """Rows of each of the batches one update draws."""
+    lam: float = 0.03
+    """Weight ``lambda`` of the adversarial constraint."""
+    generator_loss: str = "adversarial"
+    """``adversarial``: the paper's ``-log E(G(s) | s)``, which is mode-seeking; ``weighted_mle``:
+    ``-mean[w_d log G(s^, a^ | s)]``, maximum likelihood on data pairs weighted by E's odds (mass-covering)."""
+
+
+class Idle(nn.Module):
+    """The evaluation function E and the generator G for one discount."""
+
+    def __init__(self, obs_dim: int, act_dim: int, config: IdleConfig, obs_mean: torch.Tensor, obs_std: torch.Tensor,
+                 act_mean: torch.Tensor, act_std: torch.Tensor):
+        super().__init__()
+        self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
+        self.evaluator = mlp(2 * obs_dim + act_dim, 1, config.hidden, config.layers)
+        self.generator_net = mlp(obs_dim, 2 * (obs_dim + act_dim), config.hidden, config.layers)
+        self.register_buffer("obs_mean", obs_mean.float())
+        self.register_buffer("obs_std", obs_std.float().clamp_min(1e-6))
+        self.register_buffer("act_mean", act_mean.float())
+        self.register_buffer("act_std", act_std.float().clamp_min(1e-6))
+        self.e_opt = fused_adam(self.evaluator.parameters(), config.lr)
+        self.g_opt = fused_adam(self.generator_net.parameters(), config.lr)
+        self.max_weight = 1.0 / (1.0 - config.discount)
+
+    def _pair(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
+        return torch.cat([(s_plus - self.obs_mean) / self.obs_std, (a_plus - self.act_mean) / self.act_std], -1)
+
+    def _state(self, s: torch.Tensor) -> torch.Tensor:
+        return (s - self.obs_mean) / self.obs_std
+
+    def logits(self, s: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
+        """``log(E / (1 - E))`` for a standardised pair given a raw state, shape ``(batch,)``."""
+        return self.evaluator(torch.cat([self._state(s), pair], -1)).squeeze(-1)
+
+    def log_ratio(self, s: torch.Tensor, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
+        """``log(E / (1 - E))(s+, a+ | s)``: the estimate of ``log rho(s+, a+ | s) - log P_D(s+, a+)``."""
+        return self.logits(s, self._pair(s_plus, a_plus))
+
+    def _gaussian(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.generator_net(self._state(s)).chunk(2, -1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def _sample_pair(self, s: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        mean, log_std = self._gaussian(s)
+        noise = torch.randn(mean.shape, generator=generator, device=mean.device)
+        return mean + log_std.exp() * noise
+
+    def _generator_loss(self, s: torch.Tensor, hat: torch.Tensor, w_d: torch.Tensor, generator) -> torch.Tensor:
+        if self.config.generator_loss == "weighted_mle":
+            mean, log_std = self._gaussian(s)
+            log_density = (-0.5 * ((hat - mean) / log_std.exp()) ** 2 - log_std).sum(-1)
+            return -(w_d * log_density).mean()
+        self.evaluator.requires_grad_(False)
+        loss = F.softplus(-self.logits(s, self._sample_pair(s, generator))).mean()
+        self.evaluator.requires_grad_(True)
+        return loss
+
+    @torch.no_grad()
+    def generate(self, s: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Samples ``(s+, a+) ~ G(s)`` in raw units."""
+        pair = self._sample_pair(s, generator)
+        s_plus, a_plus = pair.split([self.obs_dim, self.act_dim], -1)
+        return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
+
+    def update(self, batch: dict[str, torch.Tensor], policy: PolicySampler,
+               generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """One update of E then G (Algorithm 1, steps 1 to 5).
+
+        ``batch`` holds transitions ``s_t, s_t1, done``, future pairs ``s_plus, a_plus``,
+        states ``s`` and pairs ``s_hat, a_hat``, all drawn from ``D``.
+        """
+        g = self.config.discount
+        s_t, s_t1, s = batch["s_t"], batch["s_t1"], batch["s"]
+        future = self._pair(batch["s_plus"], batch["a_plus"])
+        hat = self._pair(batch["s_hat"], batch["a_hat"])
+        with torch.no_grad():
+            next_pair = self._pair(s_t1, policy(s_t1))
+            fake = self._sample_pair(s, generator)
+            w_c = self.logits(s_t1, future).exp().clamp(max=self.max_weight)
+            w_d = self.logits(s, hat).exp().clamp(max=self.max_weight)
+        n = len(s_t)
+        z = self.logits(torch.cat([s_t, s_t, s, s]), torch.cat([next_pair, future, hat, fake]))
+        z_next, z_future, z_hat, z_fake = z.split(n)
+        log_e, log_not_e = (lambda x: -F.softplus(-x)), (lambda x: -F.softplus(x))
+        classifier = (1 - g) * log_e(z_next) + g * (1 - batch["done"]) * w_c * log_e(z_future) + log_not_e(z_future)
+        adversarial = w_d * log_e(z_hat) + log_not_e(z_fake)
+        e_loss = -classifier.mean() - self.config.lam * adversarial.mean()
+        self.e_opt.zero_grad(set_to_none=True)
+        e_loss.backward()
+        self.e_opt.step()
+
+        g_loss = self._generator_loss(s, hat, w_d, generator)
+        self.g_opt.zero_grad(set_to_none=True)
+        g_loss.backward()
+        self.g_opt.step()
+        return {"e_loss": e_loss.detach(), "g_loss": g_loss.detach(), "w_c": w_c.mean()}
+
+    def optimiser_state(self) -> dict:
+        """Both optimisers' states, for a checkpoint."""
+        return {"e": self.e_opt.state_dict(), "g": self.g_opt.state_dict()}
+
+    def load_optimiser_state(self, state: dict) -> None:
+        """Restore what :meth:`optimiser_state` returned."""
+        self.e_opt.load_state_dict(state["e"])
+        self.g_opt.load_state_dict(state["g"])
+
+
+def idle_batch(tensors: dict[str, torch.Tensor], batch_size: int, generator: torch.Generator) -> dict:
+    """One Idle batch from ``D`` (``obs``, ``action``, ``next_obs``, ``done`` tensors): four independent draws."""
+    size = len(tensors["obs"])
+
+    def draw():
+        return torch.randint(size, (batch_size,), generator=generator, device=generator.device)
+
+    t, future, state, hat = draw(), draw(), draw(), draw()
+    return {"s_t": tensors["obs"][t], "s_t1": tensors["next_obs"][t], "done": tensors["done"][t],
+            "s_plus": tensors["obs"][future], "a_plus": tensors["action"][future], "s": tensors["obs"][state],
+            "s_hat": tensors["obs"][hat], "a_hat": tensors["action"][hat]}
+
+
+def make_idle(data_tensors: dict[str, torch.Tensor], config: IdleConfig) -> Idle:
+    """An Idle learner standardised on the data's states and actions."""
+    obs, action = data_tensors["obs"], data_tensors["action"]
+    return Idle(obs.shape[1], action.shape[1], config, obs.mean(0), obs.std(0), action.mean(0),
+                action.std(0)).to(obs.device)

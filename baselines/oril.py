@@ -1,0 +1,49 @@
+"""ORIL (Zolna et al. 2020): a positive-unlabelled reward classifier, then the COMBO learner on ``-c``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from torch.nn import functional as F
+
+from baselines.combo import ComboConfig
+from baselines.cost import LearnedCostAgent, LearnedCostConfig
+
+COST_SMOKE = {"cost_updates": 20, "cost_batch_size": 32, "cost_hidden": 8}
+
+
+@dataclass
+class ORILConfig(LearnedCostConfig):
+    """ORIL: the COMBO learner's fields plus the PU classifier's."""
+
+    phi: float = 0.5
+    """Class prior of expert-like transitions among the exploratory ones."""
+    non_negative: bool = False
+    """Use the non-negative PU risk (clip the unlabelled-minus-positive term at 0)."""
+
+    BUDGETS: ClassVar[dict] = {
+        "smoke": {**ComboConfig.BUDGETS["smoke"], **COST_SMOKE},
+        "standard": {},
+        "paper": {**ComboConfig.BUDGETS["paper"], "cost_updates": 100_000},
+    }
+
+
+class ORIL(LearnedCostAgent):
+    """ORIL: positive-unlabelled reward learning from expert and exploratory data."""
+
+    Config = ORILConfig
+
+    def cost_loss(self, expert: dict, exploratory: dict) -> torch.Tensor:
+        """``phi E_E[-log R] + E_b[-log(1-R)] - phi E_E[-log(1-R)]`` with ``R = 1 - c`` (optionally non-negative)."""
+        phi = self.config.phi
+        z_expert = self.cost_net.logits(expert["obs"], expert["action"])
+        z_explore = self.cost_net.logits(exploratory["obs"], exploratory["action"])
+        expert_positive = F.softplus(z_expert).mean()          # -log R on expert data
+        expert_negative = F.softplus(-z_expert).mean()         # -log(1 - R) on expert data
+        unlabelled_negative = F.softplus(-z_explore).mean()    # -log(1 - R) on exploratory data
+        negative_risk = unlabelled_negative - phi * expert_negative
+        if self.config.non_negative:
+            negative_risk = torch.clamp(negative_risk, min=0.0)
+        return phi * expert_positive + negative_risk

@@ -1,0 +1,80 @@
+"""Idle on a linear-Gaussian system whose discounted occupancy is known in closed form.
+
+Data: ``s ~ N(0, 1)``, ``a = K s + N(0, sa^2)``, ``s' = A s + B a + N(0, se^2)``; the policy
+is the behaviour policy. From ``s`` the state ``k`` steps on is ``N(c^k s, v_k)``
+with ``c = A + B K`` and ``v_k = q (1 - c^{2k}) / (1 - c^2)``, ``q = B^2 sa^2 + se^2``, so
+``rho(s+ | s) = (1 - g) sum_k g^(k-1) N(s+; c^k s, v_k)`` and the occupancy's mean is
+``(1 - g) c s / (1 - g c)``. The action part of ``rho / P_D`` cancels.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.idle import IdleConfig, idle_batch, make_idle
+
+A, B, K, SA, SE = 0.8, 0.5, -0.4, 0.3, 0.3
+C = A + B * K
+Q = B ** 2 * SA ** 2 + SE ** 2
+
+
+def linear_gaussian_data(n: int, rng) -> dict[str, torch.Tensor]:
+    s = rng.normal(size=(n, 1))
+    a = K * s + SA * rng.normal(size=(n, 1))
+    s_next = A * s + B * a + SE * rng.normal(size=(n, 1))
+    as_tensor = lambda x: torch.as_tensor(x, dtype=torch.float32)
+    return {"obs": as_tensor(s), "action": as_tensor(a), "next_obs": as_tensor(s_next), "done": torch.zeros(n)}
+
+
+def true_log_ratio(s: np.ndarray, s_plus: np.ndarray, g: float, terms: int = 60) -> np.ndarray:
+    density = np.zeros_like(s)
+    for k in range(1, terms + 1):
+        var = Q * (1 - C ** (2 * k)) / (1 - C ** 2)
+        density += (1 - g) * g ** (k - 1) * np.exp(-(s_plus - C ** k * s) ** 2 / (2 * var)) / np.sqrt(2 * np.pi * var)
+    marginal = np.exp(-s_plus ** 2 / 2) / np.sqrt(2 * np.pi)
+    return np.log(density) - np.log(marginal)
+
+
+def behaviour_policy(generator):
+    return lambda s: K * s + SA * torch.randn(s.shape, generator=generator)
+
+
+def true_occupancy_samples(s0: float, n: int, rng, g: float) -> np.ndarray:
+    k = rng.geometric(1 - g, size=n)
+    return C ** k * s0 + np.sqrt(Q * (1 - C ** (2 * k)) / (1 - C ** 2)) * rng.normal(size=n)
+
+
+def trained_idle(g: float, generator_loss: str, updates: int = 4000):
+    torch.manual_seed(0)
+    data = linear_gaussian_data(20_000, np.random.default_rng(0))
+    idle = make_idle(data, IdleConfig(discount=g, lr=1e-3, hidden=64, layers=2, generator_loss=generator_loss))
+    generator = torch.Generator().manual_seed(0)
+    policy = behaviour_policy(generator)
+    for _ in range(updates):
+        idle.update(idle_batch(data, 256, generator), policy, generator)
+    return idle, generator
+
+
+def ratio_correlation(idle, g: float, rng) -> float:
+    s, s_plus = rng.normal(size=(4000, 1)), rng.normal(size=(4000, 1))
+    as_tensor = lambda x: torch.as_tensor(x, dtype=torch.float32)
+    with torch.no_grad():
+        predicted = idle.log_ratio(as_tensor(s), as_tensor(s_plus), as_tensor(K * s_plus)).numpy()
+    return np.corrcoef(predicted, true_log_ratio(s, s_plus, g).reshape(-1))[0, 1]
+
+
+@pytest.mark.parametrize("g, generator_loss", [(0.5, "weighted_mle"), (0.8, "adversarial")])
+def test_evaluation_odds_track_the_occupancy_ratio(g, generator_loss):
+    idle, _ = trained_idle(g, generator_loss)
+    assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8, "E/(1-E) must track rho/P_D"
+
+
+def test_weighted_mle_generator_matches_the_occupancy():
+    g = 0.5
+    idle, generator = trained_idle(g, "weighted_mle")
+    rng = np.random.default_rng(2)
+    for s0 in (-1.5, 0.0, 1.5):
+        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
+        truth = true_occupancy_samples(s0, 3000, rng, g)
+        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
+        assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
