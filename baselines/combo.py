@@ -52,11 +52,11 @@ class ComboConfig:
     rollout_batch: int = 2_000
     """Model rollouts started each round."""
     rollout_every: int = 250
-    """Learner updates between rollout rounds."""
+    """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
     """Rounds of rollouts kept in the model buffer."""
-    updates: int = 40_000
-    """Learner updates in all."""
+    updates: int = 20_000
+    """Learner updates in all (the same for COMBO, ORIL, TGR and CAMERON at each budget)."""
     log_every: int = 500
     """Updates between metric rows."""
     checkpoint_every: int = 5_000
@@ -155,31 +155,38 @@ class ComboLearner:
         self.uniform_log_density = -torch.log(high - low).sum()
         self.updates = 0
 
+    def random_states(self, n: int) -> torch.Tensor:
+        """``n`` states drawn uniformly from ``D``."""
+        idx = torch.randint(len(self.real["obs"]), (n,), generator=self.generator, device=self.device)
+        return self.real["obs"][idx]
+
     @torch.no_grad()
-    def rollout(self, starts: torch.Tensor | None = None, horizon: int | None = None) -> dict[str, torch.Tensor]:
-        """Roll the current policy out in the model from ``starts`` (default: random states of ``D``);
-        the transitions go into the model buffer and are returned."""
-        if starts is None:
-            idx = torch.randint(len(self.real["obs"]), (self.config.rollout_batch,), generator=self.generator,
-                                device=self.device)
-            starts = self.real["obs"][idx]
+    def simulate(self, starts: torch.Tensor, horizon: int) -> dict[str, torch.Tensor]:
+        """Roll the current policy out in the model from ``starts``; rows of every step while not terminated,
+        with ``t`` (the step index) and ``rollout`` (the start's index)."""
         obs, rows = starts, []
-        for _ in range(horizon or self.config.rollout_horizon):
+        rollout = torch.arange(len(starts), device=self.device)
+        for t in range(horizon):
             action, _ = self.sac.actor.sample(obs)
             next_obs, reward = self.dynamics.step(obs, action, self.generator)
             done = self.terminated(next_obs)
             rows.append({"obs": obs, "action": action, "next_obs": next_obs, "done": done.float(),
-                         "true_reward": reward if reward is not None else torch.zeros(len(obs), device=self.device)})
-            obs = next_obs[~done]
+                         "true_reward": reward if reward is not None else torch.zeros(len(obs), device=self.device),
+                         "t": torch.full((len(obs),), t, device=self.device), "rollout": rollout})
+            obs, rollout = next_obs[~done], rollout[~done]
             if len(obs) == 0:
                 break
-        merged = {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
-        self.model_buffer.add(merged)
-        return merged
+        return {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
+
+    def rollout(self, starts: torch.Tensor | None = None) -> None:
+        """A round of policy rollouts in the model (from random states of ``D`` by default) into the model buffer."""
+        starts = self.random_states(self.config.rollout_batch) if starts is None else starts
+        rows = self.simulate(starts, self.config.rollout_horizon)
+        self.model_buffer.add({k: rows[k] for k in self.model_buffer.data})
 
     def update(self, reward_fn: RewardFn) -> dict[str, torch.Tensor]:
         """One learner update; rolls out first when a round is due."""
-        if self.updates % self.config.rollout_every == 0:
+        if self.config.rollout_every and self.updates % self.config.rollout_every == 0:
             self.rollout()
         n_real = int(round(self.config.batch_size * self.config.real_fraction))
         real = sample_rows(self.real, n_real, self.generator)

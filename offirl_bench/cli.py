@@ -90,6 +90,8 @@ def _add_datasets(commands) -> None:
     train = sub.add_parser("train-policy", help="train a behaviour policy with online SAC")
     train.add_argument("--env", required=True, choices=list(ENVIRONMENTS))
     train.add_argument("--total-steps", type=int, default=1_000_000)
+    train.add_argument("--start-steps", type=int, default=10_000, help="uniform-random steps before learning")
+    train.add_argument("--eval-every", type=int, default=10_000, help="steps between evaluations and snapshots")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--workdir", type=Path, help=f"default {POLICY_WORKDIR}/<env>")
     train.add_argument("--resume", action="store_true")
@@ -253,7 +255,8 @@ def cmd_train_policy(args) -> None:
 
     _set_threads(args)
     workdir = args.workdir or POLICY_WORKDIR / args.env
-    config = PolicyTrainingConfig(total_steps=args.total_steps, seed=args.seed)
+    config = PolicyTrainingConfig(total_steps=args.total_steps, start_steps=args.start_steps,
+                                  eval_every=args.eval_every, seed=args.seed)
     train_policy(ENVIRONMENTS[args.env], workdir, config, resume=args.resume, device=resolve_device(args.device))
     print(f"training run in {workdir}")
 
