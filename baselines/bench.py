@@ -1,14 +1,16 @@
 """``offirl-bench bench``: update rates of the COMBO learner and of dynamics training, beside the limit
 that the machine's measured matrix-multiply throughput sets.
 
-Registered through the ``offirl_bench.benchmarks`` entry-point group, so the
+Registered through the ``offirl_bench.commands`` entry-point group, so the
 suite's command line runs it without importing the baselines itself.
 """
 
 from __future__ import annotations
 
+import json
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -113,3 +115,29 @@ def run_benchmarks(repeats: int = 5) -> list[dict]:
         rows.append({"case": name, "updates_per_s": rate(step, repeats=repeats), "gflop_per_update": flops / 1e9,
                      "matmul_limit_per_s": peak * 1e9 / flops, "matmul_gflops": peak})
     return rows
+
+
+def register(commands) -> None:
+    """Add ``bench`` to the command line."""
+    from offirl_bench.cli import add_threads_option
+
+    p = commands.add_parser("bench", help="measure update rates beside the matrix-multiply limit")
+    p.add_argument("--repeats", type=int, default=5, help="timed blocks per case (the median is reported)")
+    p.add_argument("--out", type=Path, help="also write the rows as JSON")
+    add_threads_option(p)
+    p.set_defaults(func=_cmd)
+
+
+def _cmd(args) -> None:
+    from offirl_bench.cli import set_threads
+
+    set_threads(args)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    rows = []
+    for row in run_benchmarks(repeats=args.repeats):
+        rows.append(row)
+        print(f"{row['case']:<58} {row['updates_per_s']:8.1f} updates/s   matmul limit "
+              f"{row['matmul_limit_per_s']:8.1f}/s ({row['gflop_per_update']:.2f} GFLOP/update, "
+              f"{row['matmul_gflops']:.0f} GFLOP/s)")
+    if args.out:
+        args.out.write_text(json.dumps(rows, indent=2) + "\n")

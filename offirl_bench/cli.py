@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 
 from offirl_bench.errors import UserError
@@ -15,7 +16,12 @@ POLICY_WORKDIR = Path.home() / ".cache" / "offirl-bench" / "policies"
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one command; a user error prints one line and returns 2."""
+    """Run one command; a user error prints one line and returns 2.
+
+    Packages add commands through the ``offirl_bench.commands`` entry-point group:
+    each loads to a function that adds its subparser (``bench`` and ``idle-mmd``
+    come from the baselines this way, so the suite never imports them).
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -31,7 +37,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
-    parser = argparse.ArgumentParser(prog="offirl-bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="offirl-bench",
+                                     description="A benchmark suite for offline inverse reinforcement learning.")
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("tasks", help="list the registered tasks").set_defaults(func=cmd_tasks)
     agents = commands.add_parser("agents", help="list the registered agents")
@@ -40,11 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(commands)
     _add_leaderboard(commands)
     _add_datasets(commands)
-    bench = commands.add_parser("bench", help="measure update rates beside the matrix-multiply limit")
-    bench.add_argument("--repeats", type=int, default=5, help="timed blocks per case (the median is reported)")
-    bench.add_argument("--out", type=Path, help="also write the rows as JSON")
-    _add_threads(bench)
-    bench.set_defaults(func=cmd_bench)
+    for entry in entry_points(group="offirl_bench.commands"):
+        entry.load()(commands)
     return parser
 
 
@@ -62,7 +66,7 @@ def _add_eval(commands) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing run record")
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")
     p.add_argument("--no-cache", action="store_true", help="retrain cached artefacts (the dynamics ensemble)")
-    _add_threads(p)
+    add_threads_option(p)
     p.set_defaults(func=cmd_eval)
 
 
@@ -96,7 +100,7 @@ def _add_datasets(commands) -> None:
     train.add_argument("--workdir", type=Path, help=f"default {POLICY_WORKDIR}/<env>")
     train.add_argument("--resume", action="store_true")
     train.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    _add_threads(train)
+    add_threads_option(train)
     train.set_defaults(func=cmd_train_policy)
     pick = sub.add_parser("pick-policies", help="pick expert and medium from a training run, write the recipe")
     pick.add_argument("--env", required=True, choices=list(ENVIRONMENTS))
@@ -104,12 +108,14 @@ def _add_datasets(commands) -> None:
     pick.set_defaults(func=cmd_pick_policies)
 
 
-def _add_threads(parser) -> None:
+def add_threads_option(parser) -> None:
+    """The ``--threads`` option, for commands that run torch."""
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; use 1 when other jobs "
                                                      "share the cores, small networks slow down badly otherwise)")
 
 
-def _set_threads(args) -> None:
+def set_threads(args) -> None:
+    """Apply ``--threads`` if it was given."""
     if getattr(args, "threads", None):
         import torch
 
@@ -152,7 +158,7 @@ def cmd_eval(args) -> None:
     """Run one record per seed and print each summary."""
     from offirl_bench.runner import RunRequest, run
 
-    _set_threads(args)
+    set_threads(args)
     for seed in args.seed:
         request = RunRequest(agent=args.agent, task=args.task, seed=seed, budget=args.budget,
                              overrides=args.overrides, out_dir=args.out, device=args.device, resume=args.resume,
@@ -162,25 +168,6 @@ def cmd_eval(args) -> None:
         print(f"{record['task']}  {record['label']}  seed {seed}: normalised score {final['normalized_score']:.1f} "
               f"(return {final['mean_return']:.1f} ± {final['std_return']:.1f} over {len(final['returns'])} episodes)"
               f"  -> {path}")
-
-
-def cmd_bench(args) -> None:
-    """Run every registered benchmark (the ``offirl_bench.benchmarks`` entry points)."""
-    import json
-    import torch
-    from importlib.metadata import entry_points
-
-    _set_threads(args)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
-    rows = []
-    for entry in entry_points(group="offirl_bench.benchmarks"):
-        for row in entry.load()(repeats=args.repeats):
-            rows.append(row)
-            print(f"{row['case']:<58} {row['updates_per_s']:8.1f} updates/s   matmul limit "
-                  f"{row['matmul_limit_per_s']:8.1f}/s ({row['gflop_per_update']:.2f} GFLOP/update, "
-                  f"{row['matmul_gflops']:.0f} GFLOP/s)")
-    if args.out:
-        args.out.write_text(json.dumps(rows, indent=2) + "\n")
 
 
 def cmd_leaderboard(args) -> None:
@@ -253,7 +240,7 @@ def cmd_train_policy(args) -> None:
     from offirl_bench.behaviour import PolicyTrainingConfig, train_policy
     from offirl_bench.nn import resolve_device
 
-    _set_threads(args)
+    set_threads(args)
     workdir = args.workdir or POLICY_WORKDIR / args.env
     config = PolicyTrainingConfig(total_steps=args.total_steps, start_steps=args.start_steps,
                                   eval_every=args.eval_every, seed=args.seed)

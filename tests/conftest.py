@@ -38,6 +38,11 @@ def make_tiny_recipe(datasets_dir: Path, env: str = "hopper", env_id: str = "Hop
         "expert": {"policy": f"policies/{env}/expert.pt", "episodes": TINY_EXPERT_EPISODES, "seed": 10},
         "medium": {"policy": f"policies/{env}/medium.pt", "steps": TINY_STEPS, "seed": 20},
         "random": {"policy": "random", "steps": TINY_STEPS, "seed": 30}}}
+    (policies / "idle").mkdir(exist_ok=True)
+    for kind in ("expert", "medium"):
+        (policies / "idle" / f"{kind}.pt").write_bytes((policies / f"{kind}.pt").read_bytes())
+    (policies / "idle" / "policies.json").write_text(json.dumps(
+        [{"name": kind, "file": f"{kind}.pt", "return": 0.0} for kind in ("expert", "medium")]))
     (datasets_dir / "recipes").mkdir(exist_ok=True)
     path = datasets_dir / "recipes" / f"{env}.json"
     path.write_text(json.dumps(recipe))

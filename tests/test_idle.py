@@ -78,3 +78,26 @@ def test_weighted_mle_generator_matches_the_occupancy():
         truth = true_occupancy_samples(s0, 3000, rng, g)
         assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
         assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
+
+
+def test_mmd_is_near_zero_for_one_distribution_and_grows_with_a_shift():
+    from baselines.idle_mmd import mmd_squared
+
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
+    assert abs(mmd_squared(x, y)) < 0.01
+    assert mmd_squared(x, y + 1.0) > 0.1 > mmd_squared(x, y + 0.2)
+
+
+def test_idle_mmd_command_writes_its_csv_and_figure(tiny_suite, tmp_path):
+    import csv
+
+    from offirl_bench.cli import main
+
+    assert main(["idle-mmd", "--task", "hopper-mixed", "--discount", "0.9", "--updates", "20", "--eval-every", "10",
+                 "--starts", "15", "--out", str(tmp_path)]) == 0
+    with (tmp_path / "hopper-mixed.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {"policy", "policy_return", "discount", "updates", "mmd", "reference_mmd"} <= set(rows[0])
+    assert len(rows) == 2 * 2 * 3  # policies x generator losses x evaluations
+    assert (tmp_path / "hopper-mixed.png").stat().st_size > 1000
