@@ -197,7 +197,9 @@ def cmd_datasets_build(args) -> None:
             continue
         for dataset_id, entry in build_env_datasets(env, steps=args.steps, kinds=kinds).items():
             print(f"{dataset_id}: {entry['episodes']} episodes, {entry['steps']} steps, "
-                  f"mean return {entry['mean_return']:.1f}, sha256 {entry['sha256'][:12]}")
+                  f"mean return {entry['mean_return']:.1f}, sha256 {entry['sha256'][:12]}, "
+                  f"{entry['throughput']['collect_steps_per_s']:.0f} steps/s collected, "
+                  f"{entry['throughput']['build_steps_per_s']:.0f} steps/s built")
 
 
 def cmd_datasets_list(args) -> None:

@@ -62,6 +62,7 @@ def run(request: RunRequest) -> tuple[Path, dict]:
     device = resolve_device(request.device)
     seed_everything(request.seed)
     true_reward = uses_true_reward(agent_cls)
+    _say(request, f"loading the datasets of {task.id}: {', '.join(task.datasets)}")
     data = load_offline_data(task, with_rewards=true_reward)
     ref_min, ref_max = task_reference_scores(task)
     run_dir = path.with_suffix("")

@@ -25,6 +25,8 @@ def test_built_datasets_are_minari_datasets_with_reference_scores(tiny_suite):
     entry = manifest["offirl/hopper/medium-v0"]
     assert {"env_id", "kind", "episodes", "steps", "mean_return", "ref_min_score", "ref_max_score", "sha256",
             "checkpoint"} <= set(entry)
+    card = (tiny_suite["datasets_dir"] / "cards" / "hopper.md").read_text()
+    assert "offirl/hopper/random-v0" in card and (tiny_suite["datasets_dir"] / "cards" / "hopper-returns.png").exists()
 
 
 def test_episodes_are_complete_and_consistent(tiny_suite):
@@ -38,6 +40,8 @@ def test_build_is_deterministic(empty_store):
     make_tiny_recipe(empty_store / "datasets")
     first = build_env_datasets("hopper", steps=300, kinds=("medium",))
     second = build_env_datasets("hopper", steps=300, kinds=("medium",))
+    assert first["offirl/hopper/medium-v0"].pop("throughput")["build_steps_per_s"] > 0
+    second["offirl/hopper/medium-v0"].pop("throughput")
     assert first == second
     assert not (empty_store / "datasets" / "manifest.json").exists(), "reduced copies stay out of the manifest"
 

@@ -22,6 +22,7 @@ def test_train_pick_build_evaluate(empty_store, capsys):
     assert main(["datasets", "pick-policies", "--env", "hopper", "--workdir", str(workdir)]) == 0
     datasets_dir = empty_store / "datasets"
     assert (datasets_dir / "policies" / "hopper" / "curve.png").exists()
+    assert len(json.loads((datasets_dir / "policies" / "hopper" / "idle" / "policies.json").read_text())) == 3
     recipe = json.loads((datasets_dir / "recipes" / "hopper.json").read_text())
     recipe["datasets"]["expert"]["episodes"] = 12
     recipe["datasets"]["medium"]["steps"] = recipe["datasets"]["random"]["steps"] = 1500
