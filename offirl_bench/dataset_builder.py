@@ -88,10 +88,7 @@ def policy_act_fn(policy: str, env_id: str, datasets_dir: Path, deterministic: b
         obs_t = torch.as_tensor(obs, dtype=torch.float32)
         if deterministic:
             return actor.deterministic(obs_t).numpy()
-        mean, log_std = actor.distribution(obs_t)
-        noise = torch.randn(mean.shape, generator=generator)
-        pre = mean + log_std.exp() * noise
-        return (torch.tanh(pre) * actor.action_scale + actor.action_bias).numpy()
+        return actor.sample(obs_t, generator)[0].numpy()
 
     return act
 

@@ -98,26 +98,24 @@ class SquashedGaussianActor(nn.Module):
         mean, log_std = self.trunk(obs).chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised action and its log density (with the tanh correction)."""
         mean, log_std = self.distribution(obs)
-        std = log_std.exp()
-        noise = torch.randn_like(mean)
-        pre = mean + std * noise
-        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
-        log_prob = log_prob - torch.log(self.action_scale).sum()
-        return torch.tanh(pre) * self.action_scale + self.action_bias, log_prob
+        noise = torch.randn(mean.shape, generator=generator, device=mean.device)
+        pre = mean + log_std.exp() * noise
+        return torch.tanh(pre) * self.action_scale + self.action_bias, self._log_density(pre, noise, log_std)
 
     def log_prob(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Log density of given (in-bounds) actions under the squashed Gaussian."""
         mean, log_std = self.distribution(obs)
         squashed = ((action - self.action_bias) / self.action_scale).clamp(-0.999999, 0.999999)
         pre = torch.atanh(squashed)
-        noise = (pre - mean) / log_std.exp()
-        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
-        return log_prob - torch.log(self.action_scale).sum()
+        return self._log_density(pre, (pre - mean) / log_std.exp(), log_std)
+
+    def _log_density(self, pre: torch.Tensor, noise: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+        gaussian = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        tanh_correction = (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
+        return gaussian - tanh_correction - torch.log(self.action_scale).sum()
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         """The squashed mean action."""

@@ -31,3 +31,20 @@ def test_normalised_score_is_d4rl_formula():
     assert normalized_score(-20.0, -20.0, 180.0) == 0.0
     assert normalized_score(180.0, -20.0, 180.0) == 100.0
     assert normalized_score(80.0, -20.0, 180.0) == 50.0
+
+
+def test_ensemble_linear_equals_separate_layers_and_log_prob_matches_sample():
+    import torch
+
+    from offirl_bench.nn import EnsembleLinear, SquashedGaussianActor
+
+    torch.manual_seed(0)
+    layer = EnsembleLinear(3, 5, 4)
+    x = torch.randn(3, 7, 5)
+    separate = torch.stack([x[m] @ layer.weight[m] + layer.bias[m] for m in range(3)])
+    assert torch.allclose(layer(x), separate, atol=1e-6)
+    actor = SquashedGaussianActor(4, 2, 16, 2)
+    obs = torch.randn(64, 4)
+    action, log_prob = actor.sample(obs)
+    assert torch.allclose(actor.log_prob(obs, action), log_prob, atol=1e-3)
+    assert action.abs().max() <= 1
