@@ -86,6 +86,8 @@ def _add_datasets(commands) -> None:
                        help="only these kinds (repeatable)")
     build.add_argument("--steps", type=int, help="build smaller copies of at most this many transitions")
     build.add_argument("--force", action="store_true", help="rebuild datasets that already exist")
+    build.add_argument("--threads", type=int, default=1,
+                       help="torch threads for the batched policy calls (default 1: the calls are small)")
     build.set_defaults(func=cmd_datasets_build)
     sub.add_parser("list", help="list the suite's datasets and whether they are built").set_defaults(
         func=cmd_datasets_list)
@@ -183,6 +185,7 @@ def cmd_datasets_build(args) -> None:
 
     from offirl_bench.dataset_builder import build_env_datasets, load_recipes
 
+    set_threads(args)
     recipes = load_recipes()
     envs = sorted({r.dataset_id.split("/")[1] for r in recipes.values()}) if args.env == "all" else [args.env]
     if not envs:

@@ -7,13 +7,15 @@ for agents whose class declares ``uses_true_reward = True``.
 
 from __future__ import annotations
 
+import functools
+import os
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
-from offirl_bench.dataset_builder import (build_dataset, dataset_sha256, load_recipes, read_manifest, reference_scores,
+from offirl_bench.dataset_builder import (build_dataset, episodes_sha256, load_recipes, read_manifest, reference_scores,
                                           suite_datasets_dir)
 from offirl_bench.errors import UserError
 from offirl_bench.tasks import TaskSpec
@@ -109,15 +111,50 @@ def load_minari_dataset(dataset_id: str):
         raise _unreadable(dataset_id, exc) from exc
 
 
-def read_transitions(dataset_id: str, episodes: range | None = None, with_rewards: bool = False) -> Transitions:
-    """Read a local dataset's episodes (all, or a range) as :class:`Transitions`; a corrupt one is a one-line error."""
+@dataclass(frozen=True)
+class LoadedDataset:
+    """A local dataset read once: its transitions (with rewards), per-episode offsets and its SHA-256."""
+
+    transitions: Transitions
+    episode_offsets: np.ndarray
+    """Index of each episode's first transition, plus the total at the end."""
+    sha256: str
+
+
+@functools.lru_cache(maxsize=8)
+def _read_dataset(store: str, dataset_id: str, version: int) -> LoadedDataset:
     dataset = load_minari_dataset(dataset_id)
     try:
-        return episodes_to_transitions(list(dataset.iterate_episodes(episodes)), with_rewards)
-    except UserError:
-        raise
+        episodes = list(dataset.iterate_episodes())
+        transitions = episodes_to_transitions(episodes, with_rewards=True)
+        sha = episodes_sha256(episodes)
     except Exception as exc:  # noqa: BLE001 - corrupt files raise many kinds of error
         raise _unreadable(dataset_id, exc) from exc
+    offsets = np.concatenate([[0], np.cumsum([len(e.actions) for e in episodes])])
+    return LoadedDataset(transitions, offsets, sha)
+
+
+def read_dataset(dataset_id: str) -> LoadedDataset:
+    """A local dataset, read once per process until it is rebuilt (a corrupt one is a one-line error)."""
+    from minari.storage import get_dataset_path
+
+    data_dir = Path(get_dataset_path(dataset_id)) / "data"
+    version = data_dir.stat().st_mtime_ns if data_dir.exists() else 0
+    return _read_dataset(os.environ.get("MINARI_DATASETS_PATH", ""), dataset_id, version)
+
+
+def read_transitions(dataset_id: str, episodes: range | None = None, with_rewards: bool = False) -> Transitions:
+    """A local dataset's episodes (all, or a range) as :class:`Transitions`, rewards only if ``with_rewards``."""
+    loaded = read_dataset(dataset_id)
+    full = loaded.transitions
+    if episodes is None:
+        episodes = range(len(full.episode_starts))
+    rows = slice(loaded.episode_offsets[episodes.start], loaded.episode_offsets[episodes.stop])
+    return Transitions(obs=full.obs[rows], action=full.action[rows], next_obs=full.next_obs[rows],
+                       terminated=full.terminated[rows], truncated=full.truncated[rows],
+                       timestep=full.timestep[rows], episode_id=full.episode_id[rows] - episodes.start,
+                       episode_starts=full.episode_starts[episodes.start:episodes.stop],
+                       reward=full.reward[rows] if with_rewards else None)
 
 
 def ensure_datasets(dataset_ids: tuple[str, ...], datasets_dir: Path | None = None) -> None:
@@ -195,13 +232,9 @@ def dataset_checksums(task: TaskSpec) -> dict[str, dict]:
     manifest = read_manifest()
     checksums = {}
     for dataset_id in task.datasets:
-        dataset = load_minari_dataset(dataset_id)
-        try:
-            sha = dataset_sha256(dataset)
-        except Exception as exc:  # noqa: BLE001 - corrupt files raise many kinds of error
-            raise _unreadable(dataset_id, exc) from exc
+        loaded = read_dataset(dataset_id)
         recorded = manifest.get(dataset_id, {}).get("sha256")
-        checksums[dataset_id] = {"sha256": sha, "steps": int(dataset.total_steps),
-                                 "episodes": int(dataset.total_episodes),
-                                 "matches_manifest": None if recorded is None else sha == recorded}
+        checksums[dataset_id] = {"sha256": loaded.sha256, "steps": len(loaded.transitions),
+                                 "episodes": len(loaded.transitions.episode_starts),
+                                 "matches_manifest": None if recorded is None else loaded.sha256 == recorded}
     return checksums

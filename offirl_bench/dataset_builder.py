@@ -171,8 +171,13 @@ def reference_scores(env_id: str, expert_policy: str, datasets_dir: Path) -> tup
 
 def dataset_sha256(dataset) -> str:
     """SHA-256 of a Minari dataset's data: every episode's arrays, in order, as float64/bool bytes."""
+    return episodes_sha256(dataset.iterate_episodes())
+
+
+def episodes_sha256(episodes) -> str:
+    """SHA-256 of episodes (Minari ``EpisodeData`` or the ``EpisodeBuffer``\\ s they were written from)."""
     digest = hashlib.sha256()
-    for episode in dataset.iterate_episodes():
+    for episode in episodes:
         for array, dtype in ((episode.observations, np.float64), (episode.actions, np.float64),
                              (episode.rewards, np.float64), (episode.terminations, bool),
                              (episode.truncations, bool)):
@@ -202,14 +207,14 @@ def build_dataset(recipe: DatasetRecipe, datasets_dir: Path | None = None, steps
     collect_s = time.perf_counter() - started
     if recipe.dataset_id in minari.list_local_datasets():
         minari.delete_dataset(recipe.dataset_id)
-    dataset = minari.create_dataset_from_buffers(
+    minari.create_dataset_from_buffers(
         dataset_id=recipe.dataset_id, buffer=buffers, env=recipe.env_id, algorithm_name=f"offirl-bench {recipe.kind}",
         ref_min_score=ref_scores[0], ref_max_score=ref_scores[1], num_episodes_average_score=REFERENCE_EPISODES,
         description=f"{recipe.kind} data for {recipe.env_id}, collected by offirl-bench from {recipe.policy}"
                     + (f" (a reduced copy: {size})" if steps is not None else ""),
         author="offirl-bench", author_email="offirl-bench@users.noreply.github.com",
         code_permalink="https://github.com/offirl-bench/offirl-bench")
-    entry = manifest_entry(recipe, dataset, buffers, ref_scores)
+    entry = manifest_entry(recipe, buffers, ref_scores)
     build_s = time.perf_counter() - started
     return {**entry, "throughput": {"collect_steps_per_s": entry["steps"] / collect_s,
                                     "build_steps_per_s": entry["steps"] / build_s}}
@@ -221,12 +226,12 @@ def _reduced_size(recipe: DatasetRecipe, steps: int | None) -> dict:
     return {"steps": recipe.steps if steps is None else min(recipe.steps, steps)}
 
 
-def manifest_entry(recipe: DatasetRecipe, dataset, buffers: list, ref_scores: tuple[float, float]) -> dict:
+def manifest_entry(recipe: DatasetRecipe, buffers: list, ref_scores: tuple[float, float]) -> dict:
     """What ``datasets/manifest.json`` records of one built dataset."""
     returns = [float(np.sum(b.rewards)) for b in buffers]
     entry = {"env_id": recipe.env_id, "kind": recipe.kind, "episodes": len(buffers),
              "steps": int(sum(len(b.actions) for b in buffers)), "mean_return": float(np.mean(returns)),
-             "ref_min_score": ref_scores[0], "ref_max_score": ref_scores[1], "sha256": dataset_sha256(dataset)}
+             "ref_min_score": ref_scores[0], "ref_max_score": ref_scores[1], "sha256": episodes_sha256(buffers)}
     if recipe.policy != "random":
         entry["checkpoint"] = recipe.policy
     return entry
