@@ -257,6 +257,11 @@ def _without_throughput(entry: dict) -> dict:
     return {k: v for k, v in entry.items() if k != "throughput"}
 
 
+D4RL_REFERENCE_SCORES = {"hopper": (-20.272305, 3234.3), "halfcheetah": (-280.178953, 12135.0),
+                         "ant": (-325.6, 3879.7)}
+"""D4RL's (random, expert) returns for its v2 MuJoCo data, for comparison with the literature only."""
+
+
 def write_card(env: str, entries: dict, datasets_dir: Path | None = None) -> Path:
     """``datasets/cards/<env>.md`` and a return histogram, generated from the built datasets."""
     import matplotlib
@@ -283,7 +288,10 @@ def write_card(env: str, entries: dict, datasets_dir: Path | None = None) -> Pat
     fig.tight_layout()
     fig.savefig(cards / f"{env}-returns.png", dpi=120)
     plt.close(fig)
-    lines += ["", f"![returns]({env}-returns.png)", ""]
+    d4rl_min, d4rl_max = D4RL_REFERENCE_SCORES.get(env, (float("nan"), float("nan")))
+    lines += ["", f"For comparison with the literature only: D4RL's reference scores for {env} were "
+                  f"{d4rl_min:.1f} (random) and {d4rl_max:.1f} (expert); the suite normalises with its own, above.",
+              "", f"![returns]({env}-returns.png)", ""]
     path = cards / f"{env}.md"
     path.write_text("\n".join(lines))
     return path

@@ -162,3 +162,54 @@ def test_console_script_reports_errors_as_one_line():
                             capture_output=True, text=True, env={**os.environ})
     assert result.returncode == 2
     assert result.stderr.strip().startswith("offirl-bench: error: unknown task 'nope'")
+
+
+INTERRUPTED_AGENT = textwrap.dedent('''
+    from dataclasses import dataclass
+    from typing import ClassVar
+
+    @dataclass
+    class Config:
+        """No knobs."""
+        BUDGETS: ClassVar[dict] = {"smoke": {}, "standard": {}, "paper": {}}
+
+    class Interrupted:
+        """Stops as a user's Ctrl-C would."""
+        Config = Config
+        def __init__(self, config, *, seed=0, device="cpu"):
+            pass
+        def fit(self, data, *, logger):
+            logger.log(0, {"loss": 1.0})
+            raise KeyboardInterrupt
+        def act(self, obs):
+            return obs
+        def save(self, path):
+            pass
+        @classmethod
+        def load(cls, path, device="cpu"):
+            return cls(Config())
+''')
+
+
+def test_interrupted_run_is_one_line_and_keeps_what_was_written(tiny_suite, tmp_path, capsys):
+    agent_file = tmp_path / "interrupted.py"
+    agent_file.write_text(INTERRUPTED_AGENT)
+    assert run_cli("eval", "--agent", f"{EXAMPLE}:LinearAgent", "--task", "hopper-medium", "--out", tmp_path) == 0
+    kept = (tmp_path / "hopper-medium" / "linearagent" / "seed-0.json").read_text()
+    capsys.readouterr()
+    assert run_cli("eval", "--agent", f"{agent_file}:Interrupted", "--task", "hopper-medium", "--out", tmp_path) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "interrupted" in err[-1] and "--resume" in err[-1]  # the loading line, then this
+    assert (tmp_path / "hopper-medium" / "interrupted" / "seed-0" / "metrics-train.csv").exists()
+    assert not (tmp_path / "hopper-medium" / "interrupted" / "seed-0.json").exists()
+    assert (tmp_path / "hopper-medium" / "linearagent" / "seed-0.json").read_text() == kept
+
+
+def test_unreadable_checkpoint_on_resume_is_one_line(tiny_suite, tmp_path, capsys):
+    run_dir = tmp_path / "hopper-medium" / "bc@smoke" / "seed-0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "checkpoint.pt").write_bytes(b"truncated")
+    assert run_cli("eval", "--agent", "bc", "--task", "hopper-medium", "--budget", "smoke", "--resume",
+                   "--out", tmp_path) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("offirl-bench: error: cannot read checkpoint")
