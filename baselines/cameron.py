@@ -71,7 +71,7 @@ class CameronConfig(LearnedCostConfig):
         "smoke": {**ComboConfig.BUDGETS["smoke"], "iterations": 3, "updates": 30, "idle_updates": 5,
                   "idle_hidden": 8, "idle_batch_size": 16, "resample_pool": 64, "resampled_rollouts": 8,
                   "cost_samples": 64, "cost_updates": 3, "cost_batch_size": 32, "cost_hidden": 8, "rollout_every": 0},
-        "standard": {"cost_updates": 25, "rollout_batch": 128, "rollout_every": 0,
+        "standard": {**ComboConfig.BUDGETS["standard"], "cost_updates": 25, "rollout_batch": 128, "rollout_every": 0,
                      "rollout_retain": 20},
         "paper": {**ComboConfig.BUDGETS["paper"], "iterations": 1500, "updates": 750_000, "cost_updates": 25,
                   "rollout_batch": 128, "rollout_every": 0, "rollout_retain": 20},

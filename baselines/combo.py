@@ -36,7 +36,7 @@ class ComboConfig:
     layers: int = 3
     """Hidden layers of the actor and critics (paper: 3)."""
     lr: float = 1e-4
-    """Learning rate of actor, critics and temperature (paper: 1e-4)."""
+    """Learning rate of actor, critics and temperature (paper: 1e-4; the short standard budget uses 3e-4)."""
     batch_size: int = 512
     """Transitions per critic batch (paper: 512)."""
     gamma: float = 0.99
@@ -83,7 +83,7 @@ class ComboConfig:
                   "rollout_every": 10, "updates": 30, "log_every": 10, "checkpoint_every": 15, "model_members": 3,
                   "model_elites": 2, "model_hidden": 16, "model_layers": 2, "model_updates_per_epoch": 10,
                   "model_max_epochs": 2, "model_error_starts": 5},
-        "standard": {},
+        "standard": {"lr": 3e-4},
         "paper": {"updates": 750_000, "model_max_epochs": 200, "rollout_batch": 50_000, "rollout_every": 1_000},
     }
 

@@ -22,7 +22,7 @@ class TGRConfig(LearnedCostConfig):
 
     BUDGETS: ClassVar[dict] = {
         "smoke": {**ComboConfig.BUDGETS["smoke"], **COST_SMOKE},
-        "standard": {},
+        "standard": {**ComboConfig.BUDGETS["standard"]},
         "paper": {**ComboConfig.BUDGETS["paper"], "cost_updates": 100_000},
     }
 
