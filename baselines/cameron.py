@@ -17,6 +17,7 @@ import torch
 from torch.nn import functional as F
 
 from baselines.combo import ComboConfig
+from baselines.common import sample_rows, to_tensors
 from baselines.cost import LearnedCostAgent, LearnedCostConfig
 from baselines.idle import IdleConfig, idle_batch, make_idle
 from offirl_bench.data import OfflineData
@@ -90,10 +91,8 @@ class CAMERON(LearnedCostAgent):
                      for name, discount in (("gamma", self.config.gamma), ("eta", self.config.eta))}
         self.cost_opt = fused_adam(self.cost_net.parameters(), self.config.cost_lr)
         self.starts = torch.as_tensor(data.all().episode_starts, device=self.device)
-        self.exploratory = {"obs": torch.as_tensor(data.exploratory.obs, device=self.device),
-                            "action": torch.as_tensor(data.exploratory.action, device=self.device)}
-        self.expert = {"obs": torch.as_tensor(data.expert.obs, device=self.device),
-                       "action": torch.as_tensor(data.expert.action, device=self.device)}
+        self.exploratory = to_tensors(data.exploratory, self.device, ("obs", "action"))
+        self.expert = to_tensors(data.expert, self.device, ("obs", "action"))
         self.cost_buffer = {"obs": torch.zeros(0, data.obs_dim, device=self.device),
                             "action": torch.zeros(0, data.act_dim, device=self.device)}
         self.iteration = 0
@@ -167,11 +166,7 @@ class CAMERON(LearnedCostAgent):
         counts = torch.round(shares / shares.sum() * self.config.cost_samples).long().tolist()
         g = self.learner.generator
         sources = (idle_pairs, rollout_pairs, self.exploratory)
-        parts = []
-        for count, source in zip(counts, sources):
-            if count:
-                idx = torch.randint(len(source["obs"]), (count,), generator=g, device=self.device)
-                parts.append({k: source[k][idx] for k in ("obs", "action")})
+        parts = [sample_rows(source, count, g) for count, source in zip(counts, sources) if count]
         for key in self.cost_buffer:
             merged = torch.cat([self.cost_buffer[key], *[p[key] for p in parts]])
             self.cost_buffer[key] = merged[-self.config.cost_buffer_size:]
@@ -180,12 +175,10 @@ class CAMERON(LearnedCostAgent):
         """``cost_updates`` updates of ``-mean_Dcost log c - mean_DE log(1 - c)``."""
         g = self.learner.generator
         for _ in range(self.config.cost_updates):
-            policy_idx = torch.randint(len(self.cost_buffer["obs"]), (self.config.cost_batch_size,), generator=g,
-                                       device=self.device)
-            expert_idx = torch.randint(len(self.expert["obs"]), (self.config.cost_batch_size,), generator=g,
-                                       device=self.device)
-            z_policy = self.cost_net.logits(self.cost_buffer["obs"][policy_idx], self.cost_buffer["action"][policy_idx])
-            z_expert = self.cost_net.logits(self.expert["obs"][expert_idx], self.expert["action"][expert_idx])
+            policy = sample_rows(self.cost_buffer, self.config.cost_batch_size, g)
+            expert = sample_rows(self.expert, self.config.cost_batch_size, g)
+            z_policy = self.cost_net.logits(policy["obs"], policy["action"])
+            z_expert = self.cost_net.logits(expert["obs"], expert["action"])
             loss = F.softplus(-z_policy).mean() + F.softplus(z_expert).mean()
             self.cost_opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from baselines.combo import ComboConfig, ModelBasedAgent
+from baselines.common import sample_rows, to_tensors
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
 from offirl_bench.nn import fused_adam, mlp
@@ -81,14 +82,15 @@ class LearnedCostAgent(ModelBasedAgent):
         if checkpoint is not None:
             self.cost_net.load_state_dict(checkpoint["cost"])
             return
-        expert = self.cost_tensors(data.expert)
-        exploratory = self.cost_tensors(data.exploratory)
+        keys = ("obs", "action", "timestep")
+        expert = to_tensors(data.expert, self.device, keys)
+        exploratory = to_tensors(data.exploratory, self.device, keys)
         optimiser = fused_adam(self.cost_net.parameters(), self.config.cost_lr)
         generator = self.learner.generator
         bar = logger.progress(self.config.cost_updates, f"{type(self).__name__} cost")
         for update in range(1, self.config.cost_updates + 1):
-            loss = self.cost_loss(_rows(expert, self.config.cost_batch_size, generator),
-                                  _rows(exploratory, self.config.cost_batch_size, generator))
+            loss = self.cost_loss(sample_rows(expert, self.config.cost_batch_size, generator),
+                                  sample_rows(exploratory, self.config.cost_batch_size, generator))
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -97,17 +99,6 @@ class LearnedCostAgent(ModelBasedAgent):
             bar.update(1)
         bar.close()
 
-    def cost_tensors(self, part) -> dict[str, torch.Tensor]:
-        """The arrays of one part of the data that the cost loss reads."""
-        return {"obs": torch.as_tensor(part.obs, device=self.device),
-                "action": torch.as_tensor(part.action, device=self.device),
-                "timestep": torch.as_tensor(part.timestep, device=self.device)}
-
     def cost_loss(self, expert: dict, exploratory: dict) -> torch.Tensor:
         """The classifier's loss on one expert and one exploratory batch."""
         raise NotImplementedError
-
-
-def _rows(tensors: dict, batch_size: int, generator: torch.Generator) -> dict:
-    idx = torch.randint(len(tensors["obs"]), (batch_size,), generator=generator, device=generator.device)
-    return {k: v[idx] for k, v in tensors.items()}
