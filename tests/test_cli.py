@@ -14,52 +14,7 @@ from offirl_bench.results import REQUIRED_KEYS
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "linear_agent.py"
 
-REPLAY_AGENTS = textwrap.dedent('''
-    import os
-    from dataclasses import dataclass
-    from typing import ClassVar
-    import numpy as np
-    import torch
-    from offirl_bench.nn import load_actor
-
-    @dataclass
-    class Config:
-        """No knobs."""
-        BUDGETS: ClassVar[dict] = {"smoke": {}, "standard": {}, "paper": {}}
-
-    class Base:
-        Config = Config
-        def __init__(self, config, *, seed=0, device="cpu"):
-            self.rng = np.random.default_rng(seed)
-        def fit(self, data, *, logger):
-            self.low, self.high = data.action_low, data.action_high
-        def save(self, path):
-            open(path, "w").write("stateless")
-        @classmethod
-        def load(cls, path, device="cpu"):
-            return cls(Config())
-
-    class RandomActions(Base):
-        """Uniform random actions."""
-        def act(self, obs):
-            return self.rng.uniform(self.low, self.high, size=(len(obs), len(self.low))).astype(np.float32)
-
-    class ExpertCopy(Base):
-        """Replays the expert checkpoint of the dataset recipe."""
-        def fit(self, data, *, logger):
-            path = os.path.join(os.environ["OFFIRL_BENCH_DATASETS_DIR"], "policies/hopper/expert.pt")
-            self.actor, _ = load_actor(path)
-        def act(self, obs):
-            with torch.no_grad():
-                return self.actor.deterministic(torch.as_tensor(obs)).numpy()
-''')
-
-
-@pytest.fixture
-def replay_file(tmp_path):
-    path = tmp_path / "replay_agents.py"
-    path.write_text(REPLAY_AGENTS)
-    return path
+REFERENCE = EXAMPLE.parent / "reference_policies.py"
 
 
 def run_cli(*args):
@@ -88,14 +43,14 @@ def test_file_agent_gets_a_complete_run_record(tiny_suite, tmp_path, capsys):
     assert (tmp_path / "hopper-mixed" / "linearagent" / "seed-0" / "metrics-train.csv").exists()
 
 
-def test_random_scores_about_0_and_expert_copy_about_100(tiny_suite, replay_file, tmp_path):
+def test_random_scores_about_0_and_expert_replay_about_100(tiny_suite, tmp_path):
     scores = {}
-    for cls in ("RandomActions", "ExpertCopy"):
-        assert run_cli("eval", "--agent", f"{replay_file}:{cls}", "--task", "hopper-random", "--out", tmp_path) == 0
+    for cls in ("RandomActions", "ExpertReplay"):
+        assert run_cli("eval", "--agent", f"{REFERENCE}:{cls}", "--task", "hopper-random", "--out", tmp_path) == 0
         record = json.loads((tmp_path / "hopper-random" / cls.lower() / "seed-0.json").read_text())
         scores[cls] = record["final"]["normalized_score"]
     assert abs(scores["RandomActions"]) < 15
-    assert abs(scores["ExpertCopy"] - 100) < 15
+    assert abs(scores["ExpertReplay"] - 100) < 15
 
 
 def test_existing_record_is_not_overwritten(tiny_suite, tmp_path, capsys):
