@@ -18,7 +18,8 @@ REQUIRED_KEYS = ("schema_version", "agent", "task", "seed", "budget", "config", 
 def run_label(agent: str, budget: str, identity: dict) -> str:
     """The folder name of a run's row: the agent, its budget unless standard, and any changed config fields."""
     label = agent if budget == "standard" else f"{agent}@{budget}"
-    return label + "".join(f"+{k}={v}" for k, v in sorted(identity.items()))
+    return label + "".join(f"+{k}={v:g}" if isinstance(v, float) else f"+{k}={v}"
+                           for k, v in sorted(identity.items()))
 
 
 def record_path(out_dir: Path, task: str, label: str, seed: int) -> Path:

@@ -54,3 +54,11 @@ def test_identity_is_what_differs_from_the_budget():
 
 def test_field_docs_are_read_from_the_source():
     assert field_docs(ToyConfig)["rate"] == "A rate."
+
+
+def test_run_labels_name_budget_and_changed_fields():
+    from offirl_bench.results import run_label
+
+    assert run_label("cameron", "standard", {}) == "cameron"
+    assert run_label("cameron", "standard", {"f_D": 0.0}) == "cameron+f_D=0"
+    assert run_label("bc", "smoke", {"updates": 10, "lr": 0.5}) == "bc@smoke+lr=0.5+updates=10"
