@@ -18,6 +18,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from baselines.combo import ComboConfig, ComboLearner
 from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+from offirl_bench.cli import add_threads_option, set_threads
 from offirl_bench.data import Transitions
 from offirl_bench.nn import fused_adam
 
@@ -119,8 +120,6 @@ def run_benchmarks(repeats: int = 5) -> list[dict]:
 
 def register(commands) -> None:
     """Add ``bench`` to the command line."""
-    from offirl_bench.cli import add_threads_option
-
     p = commands.add_parser("bench", help="measure update rates beside the matrix-multiply limit")
     p.add_argument("--repeats", type=int, default=5, help="timed blocks per case (the median is reported)")
     p.add_argument("--out", type=Path, help="also write the rows as JSON")
@@ -129,8 +128,6 @@ def register(commands) -> None:
 
 
 def _cmd(args) -> None:
-    from offirl_bench.cli import set_threads
-
     set_threads(args)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     rows = []

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from baselines.idle import IdleConfig, idle_batch, make_idle
 from offirl_bench.data import load_offline_data
+from offirl_bench.cli import add_threads_option, set_threads
 from offirl_bench.dataset_builder import suite_datasets_dir
 from offirl_bench.errors import UserError
 from offirl_bench.mujoco_state import set_state_from_obs
@@ -176,10 +177,12 @@ def register(commands) -> None:
     p.add_argument("--starts", type=int, default=300, help="start states (and real samples) per MMD estimate")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("leaderboard") / "idle-mmd")
+    add_threads_option(p)
     p.set_defaults(func=_cmd)
 
 
 def _cmd(args) -> None:
+    set_threads(args)
     policies = idle_policies(get_task(args.task).id.split("-")[0])
     path = run_experiment(args.task, policies, args.discount, args.generator_loss, args.updates, args.eval_every,
                           args.starts, args.seed, args.out)
