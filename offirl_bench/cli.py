@@ -9,7 +9,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from offirl_bench.errors import UserError
-from offirl_bench.results import DEFAULT_RESULTS_DIR
+from offirl_bench.results import DEFAULT_RESULTS_DIR, LEADERBOARD_RESULTS_DIR
 from offirl_bench.tasks import ENVIRONMENTS
 
 POLICY_WORKDIR = Path.home() / ".cache" / "offirl-bench" / "policies"
@@ -60,7 +60,9 @@ def _add_eval(commands) -> None:
     p.add_argument("--budget", default="standard", help="smoke, standard or paper")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config field (repeatable)")
-    p.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR, help="results folder")
+    p.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR,
+                   help=f"results folder (default {DEFAULT_RESULTS_DIR}; the published runs use "
+                        f"{LEADERBOARD_RESULTS_DIR})")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--resume", action="store_true", help="continue a killed run from its last checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run record")
@@ -72,7 +74,7 @@ def _add_eval(commands) -> None:
 
 def _add_leaderboard(commands) -> None:
     p = commands.add_parser("leaderboard", help="regenerate LEADERBOARD.md and figures from run records")
-    p.add_argument("--results", type=Path, default=DEFAULT_RESULTS_DIR)
+    p.add_argument("--results", type=Path, default=LEADERBOARD_RESULTS_DIR)
     p.add_argument("--out", type=Path, default=Path("leaderboard"))
     p.set_defaults(func=cmd_leaderboard)
 

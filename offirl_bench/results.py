@@ -10,7 +10,10 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 SCHEMA_VERSION = 1
-DEFAULT_RESULTS_DIR = Path("leaderboard") / "results"
+DEFAULT_RESULTS_DIR = Path("runs") / "results"
+"""Where ``eval`` writes by default: a user's own runs never overwrite the published ones."""
+LEADERBOARD_RESULTS_DIR = Path("leaderboard") / "results"
+"""The published run records that ``offirl-bench leaderboard`` reads by default."""
 REQUIRED_KEYS = ("schema_version", "agent", "task", "seed", "budget", "config", "uses_true_reward", "final",
                  "datasets", "versions", "wall_s")
 

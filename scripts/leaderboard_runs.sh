@@ -24,5 +24,6 @@ for run in "${runs[@]}"; do
   [ -f "$record" ] && continue
   resume=(); [ -f "${record%.json}/checkpoint.pt" ] && resume=(--resume)
   echo "== $(date -u +%H:%M:%S) $agent $task seed $seed ${override:-}"
-  .venv/bin/offirl-bench eval --agent "$agent" --task "$task" --seed "$seed" --threads 1 "${extra[@]}" "${resume[@]}"
+  .venv/bin/offirl-bench eval --agent "$agent" --task "$task" --seed "$seed" --threads 1 --out leaderboard/results \
+    "${extra[@]}" "${resume[@]}"
 done
