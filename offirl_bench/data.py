@@ -8,6 +8,7 @@ for agents whose class declares ``uses_true_reward = True``.
 from __future__ import annotations
 
 import functools
+import hashlib
 import os
 import sys
 from dataclasses import dataclass, fields
@@ -121,8 +122,18 @@ class LoadedDataset:
     sha256: str
 
 
+ARRAY_CACHE = "offirl_arrays.npz"
+"""Flat copy of a dataset's arrays beside its Minari files: a 2M-step dataset loads in seconds, not minutes."""
+
+
 @functools.lru_cache(maxsize=8)
 def _read_dataset(store: str, dataset_id: str, version: int) -> LoadedDataset:
+    from minari.storage import get_dataset_path
+
+    cache = Path(get_dataset_path(dataset_id)) / ARRAY_CACHE
+    cached = _read_array_cache(cache, version)
+    if cached is not None:
+        return cached
     dataset = load_minari_dataset(dataset_id)
     try:
         episodes = list(dataset.iterate_episodes())
@@ -131,7 +142,30 @@ def _read_dataset(store: str, dataset_id: str, version: int) -> LoadedDataset:
     except Exception as exc:  # noqa: BLE001 - corrupt files raise many kinds of error
         raise _unreadable(dataset_id, exc) from exc
     offsets = np.concatenate([[0], np.cumsum([len(e.actions) for e in episodes])])
-    return LoadedDataset(transitions, offsets, sha)
+    loaded = LoadedDataset(transitions, offsets, sha)
+    _write_array_cache(cache, loaded, version)
+    return loaded
+
+
+def _read_array_cache(path: Path, version: int) -> LoadedDataset | None:
+    try:
+        with np.load(path) as blob:
+            if int(blob["version"]) != version:
+                return None
+            arrays = {f.name: blob[f.name] for f in fields(Transitions)}
+            return LoadedDataset(Transitions(**arrays), blob["episode_offsets"], str(blob["sha256"]))
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _write_array_cache(path: Path, loaded: LoadedDataset, version: int) -> None:
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+    try:
+        arrays = {f.name: getattr(loaded.transitions, f.name) for f in fields(Transitions)}
+        np.savez(tmp, version=version, episode_offsets=loaded.episode_offsets, sha256=loaded.sha256, **arrays)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
 
 
 def read_dataset(dataset_id: str) -> LoadedDataset:
@@ -139,7 +173,9 @@ def read_dataset(dataset_id: str) -> LoadedDataset:
     from minari.storage import get_dataset_path
 
     data_dir = Path(get_dataset_path(dataset_id)) / "data"
-    version = data_dir.stat().st_mtime_ns if data_dir.exists() else 0
+    stats = sorted((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in data_dir.iterdir()) \
+        if data_dir.exists() else []
+    version = int.from_bytes(hashlib.sha256(repr(stats).encode()).digest()[:7], "big")
     return _read_dataset(os.environ.get("MINARI_DATASETS_PATH", ""), dataset_id, version)
 
 

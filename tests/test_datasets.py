@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import TINY_EXPERT_EPISODES, TINY_STEPS, make_tiny_recipe
-from offirl_bench.data import ensure_datasets, load_offline_data
+from offirl_bench.data import ensure_datasets, load_offline_data, read_dataset
 from offirl_bench.dataset_builder import build_env_datasets, dataset_sha256, load_recipes
 from offirl_bench.errors import UserError
 from offirl_bench.tasks import get_task
@@ -68,10 +68,11 @@ def test_corrupt_dataset_is_one_clear_error(tiny_suite, tmp_path, monkeypatch):
     store = tmp_path / "store"
     shutil.copytree(tiny_suite["store"], store)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(store))
+    load_offline_data(get_task("hopper-medium"))  # leaves the flat-array cache beside the files
     data_file = next((store / "offirl" / "hopper" / "medium-v0" / "data").iterdir())
     data_file.write_bytes(b"not an hdf5 file")
     with pytest.raises(UserError, match="offirl/hopper/medium-v0 is unreadable"):
-        load_offline_data(get_task("hopper-medium"))
+        read_dataset("offirl/hopper/medium-v0")
 
 
 def test_offline_data_layout(tiny_suite):
