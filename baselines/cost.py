@@ -44,6 +44,10 @@ class LearnedCostConfig(ComboConfig):
     """Expert and exploratory transitions per cost update (each)."""
     cost_updates: int = 10_000
     """Cost-network updates before the learner starts."""
+    absorbing_cost: float = 1.0
+    """Cost per step of the absorbing state after a termination (DAC-style): with 0, the learner maximises plain
+    ``-c`` and, since every cost is positive, learns to end episodes early (measured: CAMERON on hopper-mixed fell
+    within 10 steps); 1 makes a termination cost as much as staying maximally non-expert forever."""
 
 
 class LearnedCostAgent(ModelBasedAgent):
@@ -62,9 +66,11 @@ class LearnedCostAgent(ModelBasedAgent):
         return {"actor": self._sac.actor, "cost": self.cost_net}
 
     def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """``-c(s, a)``, computed when the batch is drawn."""
+        """``-c(s, a)``, computed when the batch is drawn, minus the absorbing state's discounted cost on terminations."""
+        gamma = self.config.gamma
         with torch.no_grad():
-            return -self.cost_net(batch["obs"], batch["action"])
+            absorbing = batch["done"] * gamma / (1 - gamma) * self.config.absorbing_cost
+            return -self.cost_net(batch["obs"], batch["action"]) - absorbing
 
     @torch.no_grad()
     def cost(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
