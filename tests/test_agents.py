@@ -66,3 +66,16 @@ def test_bad_agent_specs(spec, message):
 def test_example_file_agent_resolves():
     cls = resolve_agent(f"{EXAMPLE}:LinearAgent")
     assert cls.__name__ == "LinearAgent"
+
+
+def test_learned_cost_reward_charges_terminations_the_absorbing_cost(mixed_data, tmp_path):
+    import torch
+
+    agent = fit_smoke("oril", mixed_data[False], tmp_path)
+    obs = torch.as_tensor(mixed_data[False].exploratory.obs[:4])
+    action = torch.as_tensor(mixed_data[False].exploratory.action[:4])
+    done = torch.tensor([0.0, 1.0, 0.0, 1.0])
+    reward = agent.reward({"obs": obs, "action": action, "done": done})
+    plain = -agent.cost_net(obs, action).detach()
+    gamma = agent.config.gamma
+    assert torch.allclose(reward, plain - done * gamma / (1 - gamma) * agent.config.absorbing_cost)
