@@ -128,8 +128,8 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
         if matrices:
             lines += [f"Aggregate over the {len(tasks)} {env} tasks (rows that ran all of them):", "",
                       *aggregate_table(aggregate(matrices), rows), ""]
-            plot_box(matrices, env, figures / f"box-{env}.png")
-            lines += [f"![{env} scores](figures/box-{env}.png)", ""]
+        plot_box(env_scores(rows, tasks), env, figures / f"box-{env}.png")
+        lines += [f"![{env} scores](figures/box-{env}.png)", ""]
     lines += _overall_section(rows, envs, figures)
     quality = quality_table(rows, sorted({r["task"] for r in records}))
     if quality:
@@ -183,12 +183,19 @@ def _pyplot():
     return plt
 
 
-def plot_box(matrices: dict[str, np.ndarray], env: str, path: Path) -> None:
-    """The paper's box plot: normalised scores of every run of every task, one box per row."""
+def env_scores(rows: dict, tasks: list[str]) -> dict[str, np.ndarray]:
+    """Every normalised score of each row on the given tasks (rows with none are left out)."""
+    scores = {label: np.array([r["final"]["normalized_score"] for t in tasks for r in runs.get(t, [])])
+              for label, runs in rows.items()}
+    return {label: s for label, s in scores.items() if len(s)}
+
+
+def plot_box(scores: dict[str, np.ndarray], env: str, path: Path) -> None:
+    """The paper's box plot: normalised scores of every run of every task of an environment, one box per row."""
     plt = _pyplot()
-    labels = list(matrices)
+    labels = list(scores)
     fig, ax = plt.subplots(figsize=(1.2 * len(labels) + 2, 3.5))
-    ax.boxplot([matrices[label].reshape(-1) for label in labels], tick_labels=labels)
+    ax.boxplot([scores[label] for label in labels], tick_labels=labels)
     ax.set(ylabel="normalised score", title=env)
     ax.tick_params(axis="x", labelrotation=30)
     fig.tight_layout()
