@@ -21,6 +21,7 @@ from baselines.dynamics import DynamicsConfig, cached_dynamics, rollout_error
 from baselines.termination import termination_fn
 from offirl_bench.data import OfflineData, Transitions
 from offirl_bench.logger import Logger
+from offirl_bench.nn import SquashedGaussianActor
 from offirl_bench.sac import SAC, SACConfig
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
@@ -247,15 +248,15 @@ class ModelBasedAgent(TorchAgent):
     dynamics_with_reward = False
 
     def build(self, dims: dict) -> None:
-        """The actor is the learner's; a loaded agent gets an actor of the same shape."""
+        """An actor of the learner's shape (``fit`` replaces it with the learner's own)."""
         self.dims = dims
-        sac_config = SACConfig(hidden=self.config.hidden, layers=self.config.layers)
-        self._sac = SAC(dims["obs_dim"], dims["act_dim"], sac_config, torch.tensor(dims["action_low"]),
-                        torch.tensor(dims["action_high"])).to(self.device)
+        self.actor = SquashedGaussianActor(dims["obs_dim"], dims["act_dim"], self.config.hidden, self.config.layers,
+                                           torch.tensor(dims["action_low"]),
+                                           torch.tensor(dims["action_high"])).to(self.device)
 
     def modules(self) -> dict:
         """The actor."""
-        return {"actor": self._sac.actor}
+        return {"actor": self.actor}
 
     def fit(self, data: OfflineData, *, logger: Logger) -> None:
         """Dynamics (cached), the reward, then the conservative learner."""
@@ -272,7 +273,7 @@ class ModelBasedAgent(TorchAgent):
         torch.manual_seed(self.seed + 1)  # the same learner whether the ensemble was trained or cached
         self.learner = ComboLearner(self.config, everything, self.model, data.env_id, data.action_low,
                                     data.action_high, generator, self.device)
-        self._sac = self.learner.sac
+        self.actor = self.learner.sac.actor
         checkpoint = logger.load_checkpoint()
         self.prepare_reward(data, logger, checkpoint)
         if checkpoint is not None:

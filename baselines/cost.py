@@ -63,7 +63,7 @@ class LearnedCostAgent(ModelBasedAgent):
 
     def modules(self) -> dict:
         """The actor and the cost network."""
-        return {"actor": self._sac.actor, "cost": self.cost_net}
+        return {"actor": self.actor, "cost": self.cost_net}
 
     def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``-c(s, a)``, computed when the batch is drawn, minus the absorbing state's discounted cost on terminations."""
