@@ -20,8 +20,10 @@ class ORILConfig(LearnedCostConfig):
 
     phi: float = 0.5
     """Class prior of expert-like transitions among the exploratory ones."""
-    non_negative: bool = False
-    """Use the non-negative PU risk (clip the unlabelled-minus-positive term at 0)."""
+    non_negative: bool = True
+    """Use the non-negative PU risk (Kiryo et al. 2017: clip the unlabelled-minus-positive term at 0). Without it
+    the risk is unbounded below (measured on hopper-mixed: loss -333 after 10k updates) and the classifier
+    saturates, cost exactly 1 on anything but the expert's own pairs, so a policy gets no signal off the data."""
 
     BUDGETS: ClassVar[dict] = {
         "smoke": {**ComboConfig.BUDGETS["smoke"], **COST_SMOKE},

@@ -1,29 +1,36 @@
 #!/usr/bin/env bash
-# The leaderboard's runs, in order of priority, in LANES parallel lanes (default 1) of one torch thread each.
-# A run whose record exists is skipped; a run killed part way resumes from its checkpoint.
-# Usage: bash scripts/leaderboard_runs.sh [LANE] [LANES]   e.g. run lanes 0 and 1 of 2 in two shells.
+# The leaderboard's runs, in order of priority, one torch thread each; start it in as many shells as there are
+# cores and the lanes share the list. A run whose record exists is skipped; a run killed part way resumes from
+# its checkpoint.  Usage: bash scripts/leaderboard_runs.sh
 set -uo pipefail
 cd "$(dirname "$0")/.."
-lane=${1:-0}; lanes=${2:-1}
 runs=()
 for task in hopper-mixed hopper-medium hopper-random; do for seed in 0 1 2; do runs+=("bc $task $seed"); done; done
-for seed in 0 1 2; do
-  runs+=("cameron hopper-mixed $seed" "combo hopper-medium $seed" "oril hopper-mixed $seed" "tgr hopper-mixed $seed"
-         "combo hopper-mixed $seed" "cameron hopper-medium $seed" "cameron hopper-random $seed"
-         "oril hopper-medium $seed" "oril hopper-random $seed" "tgr hopper-medium $seed" "tgr hopper-random $seed"
-         "cameron hopper-mixed $seed f_D=0")
+# Each agent's runs in turn (COMBO, then ORIL and TGR, then CAMERON), so that one agent's rows complete first.
+for agent in combo oril tgr cameron; do
+  for task in hopper-mixed hopper-medium hopper-random; do
+    [ "$agent" = combo ] && [ "$task" = hopper-random ] && continue
+    for seed in 0 1 2; do runs+=("$agent $task $seed"); done
+  done
 done
-i=0
+for seed in 0 1 2; do runs+=("cameron hopper-mixed $seed f_D=0"); done
+# A lane claims a run by writing its PID beside the record; a claim whose process is gone is taken over.
+claim_run() {
+  local claim=$1 owner
+  owner=$(cat "$claim" 2>/dev/null) && kill -0 "$owner" 2>/dev/null && [ "$owner" != $$ ] && return 1
+  mkdir -p "$(dirname "$claim")" && echo $$ > "$claim"
+}
 for run in "${runs[@]}"; do
-  i=$((i + 1))
-  [ $(( (i - 1) % lanes )) -eq "$lane" ] || continue
   read -r agent task seed override <<< "$run"
   label=$agent; extra=()
   if [ -n "${override:-}" ]; then label="$agent+$override"; extra=(--set "$override"); fi
   record="leaderboard/results/$task/$label/seed-$seed.json"
   [ -f "$record" ] && continue
+  claim="${record%.json}.lane"
+  claim_run "$claim" || continue
   resume=(); [ -f "${record%.json}/checkpoint.pt" ] && resume=(--resume)
   echo "== $(date -u +%H:%M:%S) $agent $task seed $seed ${override:-}"
   .venv/bin/offirl-bench eval --agent "$agent" --task "$task" --seed "$seed" --threads 1 --out leaderboard/results \
     "${extra[@]}" "${resume[@]}"
+  rm -f "$claim"
 done
