@@ -46,6 +46,8 @@ class PolicyTrainingConfig:
     """Deterministic episodes per evaluation."""
     seed: int = 0
     """Seed of the environment, the networks and the replay sampling."""
+    stop_at_return: float | None = None
+    """Stop at the first evaluation whose mean return reaches this (``None``: train for ``total_steps``)."""
     sac: SACConfig = field(default_factory=SACConfig)
     """The SAC learner's hyper-parameters."""
 
@@ -129,6 +131,8 @@ def _train_loop(env, env_id, sac, buffer, generator, rng, progress, config, work
             rate = (progress["step"] - start_step) / (time.perf_counter() - start)
             row = _evaluate_and_checkpoint(env_id, sac, buffer, generator, progress, config, workdir, rate)
             bar.set_postfix(eval_return=f"{row['eval_return']:.0f}", steps_per_s=f"{rate:.0f}")
+            if config.stop_at_return is not None and row["eval_return"] >= config.stop_at_return:
+                break
         bar.update(1)
     bar.close()
 

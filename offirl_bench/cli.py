@@ -101,6 +101,8 @@ def _add_datasets(commands) -> None:
     train.add_argument("--start-steps", type=int, default=10_000, help="uniform-random steps before learning")
     train.add_argument("--eval-every", type=int, default=10_000, help="steps between evaluations and snapshots")
     train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--stop-at-return", type=float,
+                       help="stop at the first evaluation whose mean return reaches this (resumable later)")
     train.add_argument("--workdir", type=Path, help=f"default {POLICY_WORKDIR}/<env>")
     train.add_argument("--resume", action="store_true")
     train.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
@@ -250,7 +252,7 @@ def cmd_train_policy(args) -> None:
     set_threads(args)
     workdir = args.workdir or POLICY_WORKDIR / args.env
     config = PolicyTrainingConfig(total_steps=args.total_steps, start_steps=args.start_steps,
-                                  eval_every=args.eval_every, seed=args.seed)
+                                  eval_every=args.eval_every, seed=args.seed, stop_at_return=args.stop_at_return)
     train_policy(ENVIRONMENTS[args.env], workdir, config, resume=args.resume, device=resolve_device(args.device))
     print(f"training run in {workdir}")
 

@@ -6,11 +6,12 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 runs=()
 for task in hopper-mixed hopper-medium hopper-random; do for seed in 0 1 2; do runs+=("bc $task $seed"); done; done
-# Each agent's runs in turn (COMBO, then ORIL and TGR, then CAMERON), so that one agent's rows complete first.
-for agent in combo oril tgr cameron; do
-  for task in hopper-mixed hopper-medium hopper-random; do
-    [ "$agent" = combo ] && [ "$task" = hopper-random ] && continue
-    for seed in 0 1 2; do runs+=("$agent $task $seed"); done
+for task in hopper-mixed hopper-medium; do for seed in 0 1 2; do runs+=("combo $task $seed"); done; done
+# Then the learned-cost agents task by task; within a task, neighbouring runs (which two lanes run at once) use
+# different seeds, so that two lanes do not train the same (task, seed) dynamics ensemble at the same time.
+for task in hopper-mixed hopper-medium hopper-random; do
+  for run in "oril 0" "oril 1" "tgr 0" "oril 2" "tgr 1" "cameron 0" "tgr 2" "cameron 1" "cameron 2"; do
+    read -r agent seed <<< "$run"; runs+=("$agent $task $seed")
   done
 done
 for seed in 0 1 2; do runs+=("cameron hopper-mixed $seed f_D=0"); done

@@ -168,3 +168,16 @@ def test_unreadable_checkpoint_on_resume_is_one_line(tiny_suite, tmp_path, capsy
                    "--out", tmp_path) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("offirl-bench: error: cannot read checkpoint")
+
+
+def test_train_policy_stops_at_the_return_asked_for(tmp_path):
+    """``--stop-at-return`` ends the run at the first evaluation that reaches it, and the run stays resumable."""
+    from offirl_bench.behaviour import read_curve
+
+    workdir = tmp_path / "sac"
+    args = ["datasets", "train-policy", "--env", "hopper", "--total-steps", "1200", "--start-steps", "400",
+            "--eval-every", "200", "--workdir", str(workdir), "--threads", "1"]
+    assert main([*args, "--stop-at-return=-1e9"]) == 0
+    assert [row["step"] for row in read_curve(workdir / "curve.csv")] == [200]
+    assert main([*args, "--resume", "--stop-at-return", "1e9"]) == 0
+    assert [row["step"] for row in read_curve(workdir / "curve.csv")] == [200, 400, 600, 800, 1000, 1200]

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# The behaviour policies and datasets still to make, one torch thread: for each environment without a recipe,
+# train (or resume) SAC until its evaluated return reaches the issue's target, pick the policies, build the data.
+# Killed part way, it resumes from the last 10k-step checkpoint.  Usage: bash scripts/behaviour_runs.sh [ENV...]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+declare -A target=([hopper]=3000 [halfcheetah]=7000 [ant]=3000)
+envs=("$@"); [ ${#envs[@]} -gt 0 ] || envs=(halfcheetah ant)
+for env in "${envs[@]}"; do
+  if [ ! -f "datasets/recipes/$env.json" ]; then
+    echo "== $(date -u +%H:%M:%S) SAC $env until return ${target[$env]}"
+    .venv/bin/offirl-bench datasets train-policy --env "$env" --resume --threads 1 --stop-at-return "${target[$env]}"
+    .venv/bin/offirl-bench datasets pick-policies --env "$env"
+  fi
+  echo "== $(date -u +%H:%M:%S) datasets of $env"
+  .venv/bin/offirl-bench datasets build --env "$env"
+done
