@@ -79,3 +79,24 @@ def test_learned_cost_reward_charges_terminations_the_absorbing_cost(mixed_data,
     plain = -agent.cost_net(obs, action).detach()
     gamma = agent.config.gamma
     assert torch.allclose(reward, plain - done * gamma / (1 - gamma) * agent.config.absorbing_cost)
+
+
+@pytest.mark.parametrize("non_negative", [True, False])
+def test_oril_pu_risk_is_bounded_below_only_with_the_correction(non_negative, mixed_data):
+    """A classifier that separates expert from exploratory pairs ever more surely drives the plain PU risk
+    down without bound; the non-negative risk (ORIL's default) stays at or above zero."""
+    import torch
+
+    cls = resolve_agent("oril")
+    agent = cls(make_config(cls.Config, "smoke", [f"non_negative={non_negative}"]), seed=0, device="cpu")
+    dims = mixed_data[False]
+    expert = {"obs": torch.zeros(8, dims.obs_dim), "action": torch.zeros(8, dims.act_dim)}
+    exploratory = {"obs": torch.ones(8, dims.obs_dim), "action": torch.zeros(8, dims.act_dim)}
+    losses = []
+    for sureness in (10.0, 100.0):
+        agent.cost_net = type("Sure", (), {"logits": lambda self, obs, action, s=sureness: (2 * obs[:, 0] - 1) * s})()
+        losses.append(agent.cost_loss(expert, exploratory).item())
+    if non_negative:
+        assert min(losses) >= 0
+    else:
+        assert losses[1] < losses[0] < 0 and losses[1] < -40
