@@ -314,9 +314,12 @@ def build_env_datasets(env: str, datasets_dir: Path | None = None, steps: int | 
     entries = {r.dataset_id: build_dataset(r, datasets_dir, steps, ref_scores)
                for r in recipes if kinds is None or r.kind in kinds}
     if steps is None:
+        import minari
+
         write_manifest(entries, datasets_dir)
         recorded = {k: v for k, v in read_manifest(datasets_dir).items() if k.split("/")[1] == env}
         card_entries = {**recorded, **entries}
-        if all(r.dataset_id in card_entries for r in recipes):
+        local = set(minari.list_local_datasets())
+        if all(r.dataset_id in card_entries and r.dataset_id in local for r in recipes):
             write_card(env, card_entries, datasets_dir)
     return entries

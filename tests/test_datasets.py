@@ -46,6 +46,17 @@ def test_build_is_deterministic(empty_store):
     assert not (empty_store / "datasets" / "manifest.json").exists(), "reduced copies stay out of the manifest"
 
 
+def test_rebuilding_one_kind_in_another_store_keeps_the_card(empty_store, tmp_path, monkeypatch):
+    """A store holding only the rebuilt kind (a determinism check, say) leaves the card of the full build alone."""
+    make_tiny_recipe(empty_store / "datasets")
+    build_env_datasets("hopper")
+    card = (empty_store / "datasets" / "cards" / "hopper.md").read_text()
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "second-store"))
+    build_env_datasets("hopper", kinds=("expert",))
+    assert list(minari.list_local_datasets()) == ["offirl/hopper/expert-v0"]
+    assert (empty_store / "datasets" / "cards" / "hopper.md").read_text() == card
+
+
 def test_missing_dataset_is_built_on_first_use(empty_store, capsys):
     make_tiny_recipe(empty_store / "datasets")
     ensure_datasets(("offirl/hopper/random-v0",))
