@@ -1,10 +1,10 @@
 """Train only a learned-cost agent's cost (no dynamics, no policy) on a task, then print its quantiles on each
-Hopper dataset kind and its reward quality.  Usage: python scripts/cost_distribution.py oril hopper-mixed [--set K=V ...]
+dataset of the task and its reward quality.  Usage: python scripts/cost_distribution.py oril hopper-mixed [--set K=V ...]
 
 The diagnostic behind the ORIL and TGR findings in leaderboard/diagnostics/README.md.
 """
 
-import sys
+import argparse
 import tempfile
 from pathlib import Path
 from types import SimpleNamespace
@@ -28,15 +28,18 @@ def main(agent_name: str, task_id: str, overrides: list[str]) -> None:
     data = load_offline_data(task)
     agent.learner = SimpleNamespace(generator=agent.setup(data))  # prepare_reward samples with the learner's
     agent.prepare_reward(data, Logger(Path(tempfile.mkdtemp()), quiet=True), None)
-    env = task.env_id.split("-")[0].lower()
-    for kind in ("expert", "medium", "random"):
-        rows = read_transitions(f"offirl/{env}/{kind}-v0")
+    for dataset_id in task.datasets:
+        rows = read_transitions(dataset_id)
         idx = np.random.default_rng(0).choice(len(rows.obs), 5000)
         quantiles = np.quantile(agent.cost(rows.obs[idx], rows.action[idx]), [0, 0.1, 0.5, 0.9, 1])
-        print(f"{kind:>6} cost quantiles 0/10/50/90/100%: {np.round(quantiles, 3)}")
+        print(f"{dataset_id}: cost quantiles 0/10/50/90/100% {np.round(quantiles, 3)}")
     print(reward_quality(agent.cost, task))
 
 
 if __name__ == "__main__":
-    args = sys.argv[1:]
-    main(args[0], args[1], [a for a in args[2:] if a != "--set"])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("agent")
+    parser.add_argument("task")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides")
+    args = parser.parse_args()
+    main(args.agent, args.task, args.set)
