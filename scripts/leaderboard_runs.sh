@@ -7,13 +7,15 @@ cd "$(dirname "$0")/.."
 runs=()
 for task in hopper-mixed hopper-medium hopper-random; do for seed in 0 1 2; do runs+=("bc $task $seed"); done; done
 for task in hopper-mixed hopper-medium; do for seed in 0 1 2; do runs+=("combo $task $seed"); done; done
-# Then the learned-cost agents task by task; within a task, neighbouring runs (which two lanes run at once) use
-# different seeds, so that two lanes do not train the same (task, seed) dynamics ensemble at the same time.
+# Then the learned-cost agents: ORIL and TGR task by task, then CAMERON. Within a task, neighbouring runs (which
+# two lanes run at once) use different seeds, so that two lanes do not train the same (task, seed) dynamics
+# ensemble at the same time.
 for task in hopper-mixed hopper-medium hopper-random; do
-  for run in "oril 0" "oril 1" "tgr 0" "oril 2" "tgr 1" "cameron 0" "tgr 2" "cameron 1" "cameron 2"; do
+  for run in "oril 0" "oril 1" "tgr 0" "oril 2" "tgr 1" "tgr 2"; do
     read -r agent seed <<< "$run"; runs+=("$agent $task $seed")
   done
 done
+for task in hopper-mixed hopper-medium hopper-random; do for seed in 0 1 2; do runs+=("cameron $task $seed"); done; done
 for seed in 0 1 2; do runs+=("cameron hopper-mixed $seed f_D=0"); done
 # A lane claims a run by writing its PID beside the record; a claim whose process is gone is taken over.
 claim_run() {
