@@ -36,9 +36,9 @@ def synthetic_hopper_data(rows: int = ROWS, seed: int = 0) -> Transitions:
                        episode_starts=obs[:1], reward=rng.normal(size=rows).astype(np.float32))
 
 
-def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
-    """Measured float32 matrix-multiply throughput (GFLOP/s), median of ``repeats`` square products."""
-    a, b = torch.randn(size, size), torch.randn(size, size)
+def matmul_gflops(size: int = 1024, repeats: int = 20, dtype: torch.dtype = torch.float32) -> float:
+    """Measured matrix-multiply throughput (GFLOP/s) in ``dtype``, median of ``repeats`` square products."""
+    a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -81,9 +81,9 @@ def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10):
     return lambda: learner.update(lambda b: b["true_reward"])
 
 
-def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 256):
+def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 256, precision: str = "float32"):
     """One dynamics-ensemble update at the given sizes."""
-    config = DynamicsConfig(members=members, hidden=hidden, layers=layers, batch_size=batch)
+    config = DynamicsConfig(members=members, hidden=hidden, layers=layers, batch_size=batch, precision=precision)
     model = DynamicsEnsemble(OBS_DIM, ACT_DIM, config, with_reward=True)
     optimiser = fused_adam(model.parameters(), config.lr)
     obs, action = torch.randn(members, batch, OBS_DIM), torch.randn(members, batch, ACT_DIM)
@@ -98,23 +98,30 @@ def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 2
     return step
 
 
-CASES = {
-    "combo learner, paper sizes (3x64, batch 512, 10 actions)": lambda: combo_learner_step(64, 3, 512),
-    "combo learner, 3x256, batch 256, 10 actions": lambda: combo_learner_step(256, 3, 256),
-    "dynamics, 7 x 4x200, batch 256 per member": lambda: dynamics_step(200),
-    "dynamics, 7 x 4x256, batch 256 per member": lambda: dynamics_step(256),
+CASES = {  # name: (the step's maker, the precision of its matrix products)
+    "combo learner, paper sizes (3x64, batch 512, 10 actions)": (lambda: combo_learner_step(64, 3, 512), "float32"),
+    "combo learner, 3x256, batch 256, 10 actions": (lambda: combo_learner_step(256, 3, 256), "float32"),
+    "dynamics, 7 x 4x200, batch 256 per member": (lambda: dynamics_step(200), "float32"),
+    "dynamics, 7 x 4x256, batch 256 per member": (lambda: dynamics_step(256), "float32"),
+    "dynamics, 7 x 4x200, bfloat16 hidden layers": (lambda: dynamics_step(200, precision="bfloat16"), "bfloat16"),
+    "dynamics, 7 x 4x256, bfloat16 hidden layers": (lambda: dynamics_step(256, precision="bfloat16"), "bfloat16"),
 }
 
 
 def run_benchmarks(repeats: int = 5) -> list[dict]:
-    """Measure every case; returns one row each with the median rate and the matmul-bound rate."""
-    peak = matmul_gflops()
+    """Measure every case; returns one row each with the median rate and the matmul-bound rate.
+
+    A bfloat16 case's limit takes all its products at the bfloat16 rate (its
+    input layer and head are float32), so it bounds the rate from above.
+    """
+    peaks = {name: matmul_gflops(dtype=getattr(torch, name)) for name in ("float32", "bfloat16")}
     rows = []
-    for name, make in CASES.items():
+    for name, (make, precision) in CASES.items():
         step = make()
         flops = flops_of(step)
         rows.append({"case": name, "updates_per_s": rate(step, repeats=repeats), "gflop_per_update": flops / 1e9,
-                     "matmul_limit_per_s": peak * 1e9 / flops, "matmul_gflops": peak})
+                     "matmul_limit_per_s": peaks[precision] * 1e9 / flops, "matmul_gflops": peaks[precision],
+                     "precision": precision})
     return rows
 
 

@@ -19,7 +19,7 @@ from torch.nn import functional as F
 from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
 from baselines.cost import LearnedCostAgent, LearnedCostConfig
-from baselines.idle import IdleConfig, idle_batch, make_idle
+from baselines.idle import GeneratorLoss, IdleConfig, idle_batch, make_idle
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
 from offirl_bench.nn import fused_adam
@@ -51,7 +51,7 @@ class CameronConfig(LearnedCostConfig):
     """Rows per Idle batch."""
     idle_lambda: float = 0.03
     """Weight of Idle's adversarial constraint."""
-    idle_generator_loss: str = "adversarial"
+    idle_generator_loss: GeneratorLoss = "adversarial"
     """Idle's generator loss: ``adversarial`` (the paper's) or ``weighted_mle`` (see ``baselines.idle``)."""
     resample_pool: int = 4_096
     """Pairs of ``D`` resampled by ``E_gamma`` odds for the ``mu_Rollout`` starts."""

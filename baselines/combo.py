@@ -17,7 +17,7 @@ from typing import Callable, ClassVar
 import torch
 
 from baselines.common import TorchAgent, sample_rows
-from baselines.dynamics import DynamicsConfig, cached_dynamics, rollout_error
+from baselines.dynamics import DynamicsConfig, Precision, cached_dynamics, rollout_error
 from baselines.termination import termination_fn
 from offirl_bench.data import OfflineData, Transitions
 from offirl_bench.logger import Logger
@@ -78,6 +78,8 @@ class ComboConfig:
     """Epochs without a 1% holdout improvement before stopping."""
     model_error_starts: int = 100
     """Start states of the 5-step model-error check against the real simulator (0 skips it)."""
+    model_precision: Precision = "float32"
+    """``float32``, or ``bfloat16`` for the ensemble's hidden-to-hidden layers (faster on CPUs with AMX and on GPUs)."""
 
     BUDGETS: ClassVar[dict] = {
         "smoke": {"hidden": 16, "layers": 2, "batch_size": 64, "cql_samples": 2, "rollout_batch": 32,
@@ -92,7 +94,8 @@ class ComboConfig:
         """The ensemble's own config."""
         return DynamicsConfig(members=self.model_members, elites=self.model_elites, hidden=self.model_hidden,
                               layers=self.model_layers, updates_per_epoch=self.model_updates_per_epoch,
-                              max_epochs=self.model_max_epochs, patience=self.model_patience)
+                              max_epochs=self.model_max_epochs, patience=self.model_patience,
+                              precision=self.model_precision)
 
 
 class ModelBuffer:

@@ -6,6 +6,10 @@ with standardised inputs, log-variance soft-clamped between learnable bounds,
 weight decay rising by layer, a holdout split, early stopping when no member
 improves by 1% for 5 epochs, and the 5 members with the lowest holdout error
 kept as elites. A trained ensemble is cached by (data, seed, config).
+
+``precision="bfloat16"`` runs the square hidden-to-hidden layers under
+bfloat16 autocast (AMX or tensor cores do those products several times
+faster), while the input layer, the head and the loss stay in float32.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 import torch
@@ -28,6 +33,8 @@ from offirl_bench.data import Transitions
 from offirl_bench.nn import EnsembleLinear, fused_adam
 
 WEIGHT_DECAYS = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
+Precision = Literal["float32", "bfloat16"]
+PRECISIONS = get_args(Precision)
 
 
 @dataclass
@@ -44,6 +51,11 @@ class DynamicsConfig:
     updates_per_epoch: int = 1000
     max_epochs: int = 100
     patience: int = 5
+    precision: Precision = "float32"
+
+    def __post_init__(self):
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"dynamics precision must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
 
 
 class DynamicsEnsemble(nn.Module):
@@ -67,9 +79,11 @@ class DynamicsEnsemble(nn.Module):
         x = (torch.cat([obs, action], -1) - self.input_mean) / self.input_std
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.config.members, -1, -1)
-        for layer in self.hidden:
-            x = F.silu(layer(x))
-        mean, logvar = self.head(x).chunk(2, dim=-1)
+        x = F.silu(self.hidden[0](x))
+        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bfloat16"):
+            for layer in self.hidden[1:]:
+                x = F.silu(layer(x))
+        mean, logvar = self.head(x.float()).chunk(2, dim=-1)
         logvar = self.max_logvar - F.softplus(self.max_logvar - logvar)
         logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
         return mean, logvar
@@ -191,7 +205,10 @@ def cache_dir() -> Path:
 def cached_dynamics(data: Transitions, env_id: str, config: DynamicsConfig, with_reward: bool, seed: int,
                     device: torch.device, use_cache: bool = True, logger=None) -> tuple[DynamicsEnsemble, dict]:
     """The trained ensemble for (data, seed, config), from the cache when there, trained and cached otherwise."""
-    key = hashlib.sha256(json.dumps({"data": data_fingerprint(data), "config": dataclasses.asdict(config),
+    identity = dataclasses.asdict(config)
+    if config.precision == "float32":
+        del identity["precision"]  # float32 ensembles keep the keys they had before precision was a field
+    key = hashlib.sha256(json.dumps({"data": data_fingerprint(data), "config": identity,
                                      "reward": with_reward, "seed": seed}, sort_keys=True).encode()).hexdigest()[:20]
     path = cache_dir() / f"{env_id}-{key}.pt"
     if use_cache and path.exists():

@@ -11,7 +11,7 @@ standardised states and actions; :meth:`Idle.generate` returns raw ones.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Literal
 
 import torch
 from torch import nn
@@ -20,6 +20,7 @@ from torch.nn import functional as F
 from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, fused_adam, mlp
 
 PolicySampler = Callable[[torch.Tensor], torch.Tensor]
+GeneratorLoss = Literal["adversarial", "weighted_mle"]
 
 
 @dataclass
@@ -38,7 +39,7 @@ class IdleConfig:
     """Rows of each of the batches one update draws."""
     lam: float = 0.03
     """Weight ``lambda`` of the adversarial constraint."""
-    generator_loss: str = "adversarial"
+    generator_loss: GeneratorLoss = "adversarial"
     """``adversarial``: the paper's ``-log E(G(s) | s)``, which is mode-seeking; ``weighted_mle``:
     ``-mean[w_d log G(s^, a^ | s)]``, maximum likelihood on data pairs weighted by E's odds (mass-covering)."""
 

@@ -53,7 +53,12 @@ def parse_overrides(config_cls: type, overrides: list[str]) -> dict:
 
 
 def parse_value(key: str, raw: str, annotation) -> object:
-    """Parse one override value as ``annotation`` (bool, int, float, str, or an optional of one)."""
+    """Parse one override value as ``annotation`` (bool, int, float, str, a ``Literal`` of strings, or an optional of one)."""
+    if typing.get_origin(annotation) is typing.Literal:
+        choices = typing.get_args(annotation)
+        if raw not in choices:
+            raise UserError(f"bad value {raw!r} for {key}: choose from {', '.join(choices)}")
+        return raw
     args = [a for a in typing.get_args(annotation) if a is not type(None)]
     if typing.get_origin(annotation) in (typing.Union, getattr(__import__("types"), "UnionType", None)):
         if raw.lower() == "none":

@@ -1,7 +1,7 @@
 """Budgets and type-checked overrides."""
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import pytest
 
@@ -23,19 +23,21 @@ class ToyConfig:
     """A name."""
     limit: int | None = None
     """An optional limit."""
+    mode: Literal["fast", "exact"] = "exact"
+    """One of a few words."""
 
     BUDGETS: ClassVar[dict] = {"smoke": {"steps": 1}, "standard": {}, "paper": {"steps": 100}}
 
 
 def test_budget_then_overrides():
-    config = make_config(ToyConfig, "smoke", ["rate=0.25", "flag=true", "name=y", "limit=3"])
-    assert config == ToyConfig(steps=1, rate=0.25, flag=True, name="y", limit=3)
+    config = make_config(ToyConfig, "smoke", ["rate=0.25", "flag=true", "name=y", "limit=3", "mode=fast"])
+    assert config == ToyConfig(steps=1, rate=0.25, flag=True, name="y", limit=3, mode="fast")
     assert make_config(ToyConfig, "standard", ["limit=none"]).limit is None
 
 
 @pytest.mark.parametrize("override, message", [
     ("step=3", "did you mean steps"), ("steps=3.5", "expected int"), ("flag=maybe", "expected bool"),
-    ("steps", "key=value")])
+    ("mode=quick", "choose from fast, exact"), ("steps", "key=value")])
 def test_bad_overrides_are_user_errors(override, message):
     with pytest.raises(UserError, match=message):
         make_config(ToyConfig, "standard", [override])

@@ -1,0 +1,72 @@
+"""The dynamics ensemble: it learns a known system, its bfloat16 mode agrees with float32, and its cache."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.dynamics import DynamicsConfig, DynamicsEnsemble, cached_dynamics, holdout_mse, train_dynamics
+from offirl_bench.data import Transitions
+
+SMALL = {"members": 3, "elites": 2, "hidden": 32, "layers": 3, "updates_per_epoch": 100, "max_epochs": 8,
+         "holdout": 200}
+
+
+def linear_system(rows: int = 2000, seed: int = 0) -> Transitions:
+    """``s' = s + 0.1 A s + 0.1 B a`` with a little noise: a system whose true next state is known."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(rows, 4)).astype(np.float32)
+    action = rng.uniform(-1, 1, (rows, 2)).astype(np.float32)
+    a, b = rng.normal(size=(4, 4)) * 0.3, rng.normal(size=(2, 4))
+    next_obs = (obs + 0.1 * (obs @ a + action @ b) + 0.001 * rng.normal(size=obs.shape)).astype(np.float32)
+    zeros = np.zeros(rows)
+    return Transitions(obs=obs, action=action, next_obs=next_obs, terminated=zeros.astype(bool),
+                       truncated=zeros.astype(bool), timestep=zeros.astype(np.int64),
+                       episode_id=zeros.astype(np.int64), episode_starts=obs[:1])
+
+
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_the_ensemble_learns_a_linear_system(precision):
+    data = linear_system()
+    delta_variance = float(np.var(data.next_obs - data.obs))
+    model, report = train_dynamics(data, DynamicsConfig(**SMALL, precision=precision), with_reward=False, seed=0,
+                                   device=torch.device("cpu"))
+    assert report["holdout_mse"] < 0.01 * delta_variance
+    predicted = model.mean_step(torch.as_tensor(data.obs[:500]), torch.as_tensor(data.action[:500])).numpy()
+    assert np.mean((predicted - data.next_obs[:500]) ** 2) < 0.01 * delta_variance
+
+
+def test_bfloat16_hidden_layers_agree_with_float32_on_the_same_weights():
+    torch.manual_seed(0)
+    exact = DynamicsEnsemble(4, 2, DynamicsConfig(**SMALL), with_reward=True)
+    fast = DynamicsEnsemble(4, 2, DynamicsConfig(**SMALL, precision="bfloat16"), with_reward=True)
+    fast.load_state_dict(exact.state_dict())
+    obs, action = torch.randn(256, 4), torch.randn(256, 2)
+    with torch.no_grad():
+        (mean, logvar), (fast_mean, fast_logvar) = exact(obs, action), fast(obs, action)
+    assert fast_mean.dtype == torch.float32
+    assert not torch.equal(mean, fast_mean)
+    assert torch.allclose(mean, fast_mean, atol=0.02 * float(mean.abs().max()))
+    assert torch.allclose(logvar, fast_logvar, atol=0.05)
+
+
+def test_an_unknown_precision_is_refused():
+    with pytest.raises(ValueError, match="precision"):
+        DynamicsConfig(precision="float16")
+
+
+def test_a_trained_ensemble_is_cached_per_config(tmp_path, monkeypatch):
+    monkeypatch.setenv("OFFIRL_BENCH_CACHE", str(tmp_path))
+    data, cpu = linear_system(rows=600), torch.device("cpu")
+    config = DynamicsConfig(**{**SMALL, "max_epochs": 1, "updates_per_epoch": 5})
+    first, report = cached_dynamics(data, "Hopper-v5", config, False, 0, cpu)
+    again, cached_report = cached_dynamics(data, "Hopper-v5", config, False, 0, cpu)
+    other, other_report = cached_dynamics(data, "Hopper-v5", DynamicsConfig(**{**config.__dict__, "precision": "bfloat16"}),
+                                          False, 0, cpu)
+    assert (report["cached"], cached_report["cached"], other_report["cached"]) == (False, True, False)
+    obs, action = torch.as_tensor(data.obs), torch.as_tensor(data.action)
+    assert torch.equal(first.mean_step(obs, action), again.mean_step(obs, action))
+    assert len(list((tmp_path / "dynamics").glob("*.pt"))) == 2
+    target = torch.as_tensor(data.next_obs - data.obs)
+    assert holdout_mse(again, obs, action, target).shape == (config.members,)
