@@ -5,11 +5,19 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 declare -A target=([hopper]=3000 [halfcheetah]=7000 [ant]=3000)
+max_steps=2000000  # the replay buffer holds every step; SAC's usual 1M is reached first on Hopper and HalfCheetah
 envs=("$@"); [ ${#envs[@]} -gt 0 ] || envs=(halfcheetah ant)
 for env in "${envs[@]}"; do
   if [ ! -f "datasets/recipes/$env.json" ]; then
     echo "== $(date -u +%H:%M:%S) SAC $env until return ${target[$env]}"
-    .venv/bin/offirl-bench datasets train-policy --env "$env" --resume --threads 1 --stop-at-return "${target[$env]}"
+    .venv/bin/offirl-bench datasets train-policy --env "$env" --resume --threads 1 --stop-at-return "${target[$env]}" \
+      --total-steps "$max_steps"
+    last=$(.venv/bin/python -c "from offirl_bench.behaviour import read_curve; from pathlib import Path; \
+print(round(read_curve(Path.home() / '.cache/offirl-bench/policies/$env/curve.csv')[-1]['eval_return']))")
+    if [ "$last" -lt "${target[$env]}" ]; then
+      echo "== $env stopped at $max_steps steps with return $last, below ${target[$env]}: raise max_steps and rerun"
+      exit 1
+    fi
     .venv/bin/offirl-bench datasets pick-policies --env "$env"
   fi
   echo "== $(date -u +%H:%M:%S) datasets of $env"
