@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -62,8 +64,7 @@ def test_a_trained_ensemble_is_cached_per_config(tmp_path, monkeypatch):
     config = DynamicsConfig(**{**SMALL, "max_epochs": 1, "updates_per_epoch": 5})
     first, report = cached_dynamics(data, "Hopper-v5", config, False, 0, cpu)
     again, cached_report = cached_dynamics(data, "Hopper-v5", config, False, 0, cpu)
-    other, other_report = cached_dynamics(data, "Hopper-v5", DynamicsConfig(**{**config.__dict__, "precision": "bfloat16"}),
-                                          False, 0, cpu)
+    _, other_report = cached_dynamics(data, "Hopper-v5", dataclasses.replace(config, precision="bfloat16"), False, 0, cpu)
     assert (report["cached"], cached_report["cached"], other_report["cached"]) == (False, True, False)
     obs, action = torch.as_tensor(data.obs), torch.as_tensor(data.action)
     assert torch.equal(first.mean_step(obs, action), again.mean_step(obs, action))
