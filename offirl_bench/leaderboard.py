@@ -171,9 +171,14 @@ def _ablation_section(rows: dict, figures: Path) -> list[str]:
     if not variants:
         return []
     bases = {label.split("+")[0] for label in variants}
-    shown = {label: runs for label, runs in rows.items() if label.split("+")[0] in bases}
+    tasks = sorted({task for runs in variants.values() for task in runs})
+    shown = {label: {t: runs[t] for t in tasks if t in runs} for label, runs in rows.items()
+             if label.split("+")[0] in bases}
     plot_ablation(shown, figures / "ablation.png")
-    return ["## Ablation of the future-state sources", "", "![ablation](figures/ablation.png)", ""]
+    return ["## Ablation of the future-state sources", "",
+            "Each variant sets one of the cost buffer's source fractions (`f_D`, `f_A`, `f_B`) to zero; "
+            "the base row uses 1/3 each.", "",
+            *task_table(shown, tasks), "", "![ablation](figures/ablation.png)", ""]
 
 
 def _pyplot():

@@ -1,0 +1,47 @@
+"""The leaderboard as a function of run records: rows, the reward mark, and the ablation section."""
+
+import json
+
+from offirl_bench.leaderboard import build_leaderboard
+from offirl_bench.results import REQUIRED_KEYS, record_path, write_record
+
+
+def write_run(results, label, task, seed, score, uses_true_reward=False):
+    """A run record with every required key; only the fields the leaderboard reads carry meaning."""
+    record = {key: None for key in REQUIRED_KEYS}
+    record.update(agent=label.split("+")[0], label=label, task=task, seed=seed, budget="standard", config={},
+                  uses_true_reward=uses_true_reward, datasets={}, versions={}, wall_s=1.0,
+                  final={"normalized_score": score, "returns": [score]})
+    write_record(record_path(results, task, label, seed), record)
+
+
+def test_ablation_rows_get_their_own_section_and_figure(tmp_path):
+    results = tmp_path / "results"
+    for seed, (base, variant) in enumerate([(10.0, 4.0), (12.0, 6.0), (14.0, 8.0)]):
+        write_run(results, "cameron", "hopper-mixed", seed, base)
+        write_run(results, "cameron+f_D=0", "hopper-mixed", seed, variant)
+        write_run(results, "cameron", "hopper-medium", seed, 40.0)
+        write_run(results, "combo", "hopper-mixed", seed, 25.0, uses_true_reward=True)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    ablation = text[text.index("## Ablation"):]
+    assert "| cameron | 12.0 ± 1.6 (n=3) |" in ablation
+    assert "| cameron+f_D=0 | 6.0 ± 1.6 (n=3) |" in ablation
+    assert "hopper-medium" not in ablation and "combo" not in ablation
+    assert "| combo † |" in text
+    assert (tmp_path / "board" / "figures" / "ablation.png").stat().st_size > 1000
+
+
+def test_no_ablation_section_without_variants(tmp_path):
+    results = tmp_path / "results"
+    write_run(results, "cameron", "hopper-mixed", 0, 10.0)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    assert "Ablation" not in text and not (tmp_path / "board" / "figures" / "ablation.png").exists()
+
+
+def test_files_that_are_not_records_are_skipped(tmp_path):
+    results = tmp_path / "results"
+    write_run(results, "bc", "hopper-mixed", 0, 80.0)
+    (results / "hopper-mixed" / "bc" / "seed-1.json").write_text("{not json")
+    (results / "hopper-mixed" / "bc" / "seed-2.json").write_text(json.dumps({"agent": "bc"}))
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    assert "from 1 run records" in text and "80.0 ± 0.0 (n=1)" in text
