@@ -8,7 +8,9 @@ bootstrap interval, computed with rliable (Agarwal et al. 2021).
 from __future__ import annotations
 
 import os
+import warnings
 from collections import defaultdict
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +40,24 @@ def score_matrix(runs_by_task: dict[str, list[dict]], tasks: list[str]) -> np.nd
     return np.array([[p[i]["final"]["normalized_score"] for p in per_task] for i in range(runs)])
 
 
+@contextmanager
+def _seeded_rliable_bootstrap(seed: int):
+    """Make rliable's bootstrap reproducible and quiet.
+
+    rliable's ``StratifiedBootstrap`` draws its resamples from NumPy's global generator whatever ``random_state``
+    it is given, so that generator is seeded here and restored afterwards; the deprecation warning arch raises for
+    the ``random_state`` keyword rliable passes is not the user's.
+    """
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+            yield np.random.RandomState(seed)
+    finally:
+        np.random.set_state(saved)
+
+
 def aggregate(matrices: dict[str, np.ndarray], seed: int = 0) -> dict[str, dict]:
     """IQM and mean with 95% stratified-bootstrap intervals, per row label."""
     from rliable import library as rly
@@ -46,8 +66,9 @@ def aggregate(matrices: dict[str, np.ndarray], seed: int = 0) -> dict[str, dict]
     def iqm_and_mean(scores):
         return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
 
-    points, intervals = rly.get_interval_estimates(matrices, iqm_and_mean, reps=BOOTSTRAP_REPS,
-                                                   random_state=np.random.RandomState(seed))
+    with _seeded_rliable_bootstrap(seed) as random_state:
+        points, intervals = rly.get_interval_estimates(matrices, iqm_and_mean, reps=BOOTSTRAP_REPS,
+                                                       random_state=random_state)
     return {label: {"iqm": float(points[label][0]), "iqm_ci": intervals[label][:, 0].tolist(),
                     "mean": float(points[label][1]), "mean_ci": intervals[label][:, 1].tolist(),
                     "runs": int(matrices[label].shape[0]), "tasks": int(matrices[label].shape[1])}
@@ -225,7 +246,7 @@ def plot_aggregates(stats: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
-def plot_profiles(matrices: dict[str, np.ndarray], path: Path) -> None:
+def plot_profiles(matrices: dict[str, np.ndarray], path: Path, seed: int = 0) -> None:
     """Performance profiles (fraction of runs above each score) with bootstrap bands, by rliable."""
     from rliable import library as rly
     from rliable import plot_utils
@@ -233,7 +254,8 @@ def plot_profiles(matrices: dict[str, np.ndarray], path: Path) -> None:
     plt = _pyplot()
     top = max(100.0, max(float(m.max()) for m in matrices.values()))
     taus = np.linspace(min(0.0, min(float(m.min()) for m in matrices.values())), top, 101)
-    profiles, bands = rly.create_performance_profile(matrices, taus, reps=BOOTSTRAP_REPS)
+    with _seeded_rliable_bootstrap(seed):
+        profiles, bands = rly.create_performance_profile(matrices, taus, reps=BOOTSTRAP_REPS)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=bands, ax=ax,
                                          xlabel="normalised score (τ)", ylabel="fraction of runs > τ")
@@ -244,19 +266,21 @@ def plot_profiles(matrices: dict[str, np.ndarray], path: Path) -> None:
 
 
 def plot_ablation(rows: dict, path: Path) -> None:
-    """Mean normalised score (± std over seeds) of each variant, per task."""
+    """Mean normalised score (± std over seeds) of each variant, per task, with each seed's score as a dot."""
     plt = _pyplot()
     tasks = sorted({t for runs in rows.values() for t in runs})
     labels = list(rows)
     width = 0.8 / len(labels)
     fig, ax = plt.subplots(figsize=(1.8 * len(tasks) + 2, 3.5))
     for k, label in enumerate(labels):
-        means, stds = [], []
-        for task in tasks:
+        legend_label = label
+        for t, task in enumerate(tasks):
             scores = [r["final"]["normalized_score"] for r in rows[label].get(task, [])]
-            means.append(np.mean(scores) if scores else np.nan)
-            stds.append(np.std(scores) if scores else 0.0)
-        ax.bar(np.arange(len(tasks)) + k * width, means, width, yerr=stds, label=label)
+            if scores:
+                ax.bar(t + k * width, np.mean(scores), width, yerr=np.std(scores), color=f"C{k}", alpha=0.7,
+                       label=legend_label)
+                legend_label = None
+                ax.plot([t + k * width] * len(scores), scores, "k.", markersize=6)
     ax.set_xticks(np.arange(len(tasks)) + 0.4 - width / 2, tasks)
     ax.set(ylabel="normalised score")
     ax.legend(fontsize=8)

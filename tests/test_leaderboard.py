@@ -45,3 +45,16 @@ def test_files_that_are_not_records_are_skipped(tmp_path):
     (results / "hopper-mixed" / "bc" / "seed-2.json").write_text(json.dumps({"agent": "bc"}))
     text = build_leaderboard(results, tmp_path / "board").read_text()
     assert "from 1 run records" in text and "80.0 ± 0.0 (n=1)" in text
+
+
+def test_intervals_are_the_same_on_every_regeneration(tmp_path):
+    results = tmp_path / "results"
+    for seed, offset in enumerate([0.0, 17.0, 41.0, 5.0]):
+        for t, task in enumerate(("hopper-mixed", "hopper-medium", "hopper-random")):
+            write_run(results, "cameron", task, seed, offset + 13.0 * t)
+            write_run(results, "oril", task, seed, 3.0 * offset - 7.0 * t)
+    first = build_leaderboard(results, tmp_path / "first").read_text()
+    second = build_leaderboard(results, tmp_path / "second").read_text()
+    assert "IQM" in first and first == second
+    profiles = [(tmp_path / out / "figures" / "profiles.png").read_bytes() for out in ("first", "second")]
+    assert profiles[0] == profiles[1]
