@@ -6,7 +6,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 runs=()
 for task in hopper-mixed hopper-medium hopper-random; do for seed in 0 1 2; do runs+=("bc $task $seed"); done; done
-for task in hopper-mixed hopper-medium; do for seed in 0 1 2; do runs+=("combo $task $seed"); done; done
+for task in hopper-mixed hopper-medium hopper-random; do for seed in 0 1 2; do runs+=("combo $task $seed"); done; done
 # Then the learned-cost agents: ORIL and TGR task by task, then CAMERON. Within a task, neighbouring runs (which
 # two lanes run at once) use different seeds, so that two lanes do not train the same (task, seed) dynamics
 # ensemble at the same time.
