@@ -58,17 +58,32 @@ def _seeded_rliable_bootstrap(seed: int):
         np.random.set_state(saved)
 
 
+def bootstrap_per_row(matrices: dict[str, np.ndarray], func, seed: int = 0) -> tuple[dict, dict]:
+    """rliable's point estimates and 95% stratified-bootstrap intervals of ``func``, per row label.
+
+    Every row is resampled from the same seed, so that a row's interval depends on its own scores alone and not
+    on which other rows the leaderboard has.
+    """
+    from rliable import library as rly
+
+    points, intervals = {}, {}
+    for label, matrix in matrices.items():
+        with _seeded_rliable_bootstrap(seed) as random_state:
+            point, interval = rly.get_interval_estimates({label: matrix}, func, reps=BOOTSTRAP_REPS,
+                                                         random_state=random_state)
+        points.update(point)
+        intervals.update(interval)
+    return points, intervals
+
+
 def aggregate(matrices: dict[str, np.ndarray], seed: int = 0) -> dict[str, dict]:
     """IQM and mean with 95% stratified-bootstrap intervals, per row label."""
-    from rliable import library as rly
     from rliable import metrics
 
     def iqm_and_mean(scores):
         return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
 
-    with _seeded_rliable_bootstrap(seed) as random_state:
-        points, intervals = rly.get_interval_estimates(matrices, iqm_and_mean, reps=BOOTSTRAP_REPS,
-                                                       random_state=random_state)
+    points, intervals = bootstrap_per_row(matrices, iqm_and_mean, seed)
     return {label: {"iqm": float(points[label][0]), "iqm_ci": intervals[label][:, 0].tolist(),
                     "mean": float(points[label][1]), "mean_ci": intervals[label][:, 1].tolist(),
                     "runs": int(matrices[label].shape[0]), "tasks": int(matrices[label].shape[1])}
@@ -254,8 +269,7 @@ def plot_profiles(matrices: dict[str, np.ndarray], path: Path, seed: int = 0) ->
     plt = _pyplot()
     top = max(100.0, max(float(m.max()) for m in matrices.values()))
     taus = np.linspace(min(0.0, min(float(m.min()) for m in matrices.values())), top, 101)
-    with _seeded_rliable_bootstrap(seed):
-        profiles, bands = rly.create_performance_profile(matrices, taus, reps=BOOTSTRAP_REPS)
+    profiles, bands = bootstrap_per_row(matrices, lambda scores: rly.score_distributions(scores, taus), seed)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=bands, ax=ax,
                                          xlabel="normalised score (τ)", ylabel="fraction of runs > τ")

@@ -58,3 +58,15 @@ def test_intervals_are_the_same_on_every_regeneration(tmp_path):
     assert "IQM" in first and first == second
     profiles = [(tmp_path / out / "figures" / "profiles.png").read_bytes() for out in ("first", "second")]
     assert profiles[0] == profiles[1]
+
+
+def test_a_rows_interval_does_not_depend_on_the_other_rows(tmp_path):
+    results = tmp_path / "results"
+    for seed in range(10):
+        write_run(results, "oril", "hopper-mixed", seed, 7.3 * seed ** 1.5)
+    alone = build_leaderboard(results, tmp_path / "alone").read_text()
+    for seed in range(10):
+        write_run(results, "bc", "hopper-mixed", seed, 50.0 + 3.1 * seed)
+    beside_bc = build_leaderboard(results, tmp_path / "beside").read_text()
+    oril_row = [line for line in alone.splitlines() if line.startswith("| oril |") and "[" in line]
+    assert oril_row and set(oril_row) <= set(beside_bc.splitlines())
