@@ -8,7 +8,6 @@ bootstrap interval, computed with rliable (Agarwal et al. 2021).
 from __future__ import annotations
 
 import os
-import warnings
 from collections import defaultdict
 from contextlib import contextmanager
 from pathlib import Path
@@ -41,19 +40,16 @@ def score_matrix(runs_by_task: dict[str, list[dict]], tasks: list[str]) -> np.nd
 
 
 @contextmanager
-def _seeded_rliable_bootstrap(seed: int):
-    """Make rliable's bootstrap reproducible and quiet.
+def _seeded_global_numpy(seed: int):
+    """NumPy's global generator seeded for the duration, then restored.
 
-    rliable's ``StratifiedBootstrap`` draws its resamples from NumPy's global generator whatever ``random_state``
-    it is given, so that generator is seeded here and restored afterwards; the deprecation warning arch raises for
-    the ``random_state`` keyword rliable passes is not the user's.
+    rliable's ``StratifiedBootstrap`` draws its resamples from ``np.random.choice`` and ignores the ``random_state``
+    it is given, so this is the only way to make its intervals reproducible.
     """
     saved = np.random.get_state()
     np.random.seed(seed)
     try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
-            yield np.random.RandomState(seed)
+        yield
     finally:
         np.random.set_state(saved)
 
@@ -68,9 +64,8 @@ def bootstrap_per_row(matrices: dict[str, np.ndarray], func, seed: int = 0) -> t
 
     points, intervals = {}, {}
     for label, matrix in matrices.items():
-        with _seeded_rliable_bootstrap(seed) as random_state:
-            point, interval = rly.get_interval_estimates({label: matrix}, func, reps=BOOTSTRAP_REPS,
-                                                         random_state=random_state)
+        with _seeded_global_numpy(seed):
+            point, interval = rly.get_interval_estimates({label: matrix}, func, reps=BOOTSTRAP_REPS)
         points.update(point)
         intervals.update(interval)
     return points, intervals
