@@ -31,11 +31,13 @@ class BCConfig:
     """Updates between metric rows."""
     checkpoint_every: int = 5_000
     """Updates between resumable checkpoints."""
+    eval_every: int = 2_000
+    """Updates between learning-curve points (the suite's evaluator on the task's protocol; 0: none)."""
 
     BUDGETS: ClassVar[dict] = {
-        "smoke": {"updates": 60, "hidden": 32, "log_every": 20, "checkpoint_every": 30},
+        "smoke": {"updates": 60, "hidden": 32, "log_every": 20, "checkpoint_every": 30, "eval_every": 0},
         "standard": {},
-        "paper": {"hidden": 64, "layers": 3, "lr": 1e-4, "batch_size": 512, "updates": 100_000},
+        "paper": {"hidden": 64, "layers": 3, "lr": 1e-4, "batch_size": 512, "updates": 100_000, "eval_every": 10_000},
     }
 
 

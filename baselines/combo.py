@@ -62,6 +62,8 @@ class ComboConfig:
     """Updates between metric rows."""
     checkpoint_every: int = 5_000
     """Updates between resumable checkpoints."""
+    eval_every: int = 2_000
+    """Learner updates between learning-curve points (the suite's evaluator on the task's protocol; 0: none)."""
     model_members: int = 7
     """Dynamics ensemble members."""
     model_elites: int = 5
@@ -85,9 +87,10 @@ class ComboConfig:
         "smoke": {"hidden": 16, "layers": 2, "batch_size": 64, "cql_samples": 2, "rollout_batch": 32,
                   "rollout_every": 10, "updates": 30, "log_every": 10, "checkpoint_every": 15, "model_members": 3,
                   "model_elites": 2, "model_hidden": 16, "model_layers": 2, "model_updates_per_epoch": 10,
-                  "model_max_epochs": 2, "model_error_starts": 5},
+                  "model_max_epochs": 2, "model_error_starts": 5, "eval_every": 0},
         "standard": {"lr": 3e-4},
-        "paper": {"updates": 750_000, "model_max_epochs": 200, "rollout_batch": 50_000, "rollout_every": 1_000},
+        "paper": {"updates": 750_000, "model_max_epochs": 200, "rollout_batch": 50_000, "rollout_every": 1_000,
+                  "eval_every": 25_000},
     }
 
     def dynamics(self) -> DynamicsConfig:

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from baselines.combo import ComboConfig, ModelBasedAgent
 from baselines.common import sample_rows, to_tensors
@@ -30,6 +33,28 @@ class CostNetwork(nn.Module):
         return torch.sigmoid(self.logits(obs, action))
 
 
+RewardForm = Literal["minus_cost", "gail", "airl"]
+ABSORBING_COST_CAP = 0.999
+"""The absorbing state's cost is kept within ``[1 - cap, cap]`` for the log forms, so their rewards stay finite."""
+
+
+def reward_from_logits(z: torch.Tensor, form: RewardForm) -> torch.Tensor:
+    """The learner's reward for cost logits ``z`` (``c = sigmoid(z)``), computed stably from the logits."""
+    if form == "minus_cost":
+        return -torch.sigmoid(z)
+    if form == "gail":
+        return F.softplus(-z)
+    return -z
+
+
+def absorbing_reward(absorbing_cost: float, form: RewardForm) -> float:
+    """The per-step reward of the absorbing state after a termination: ``form`` at ``c = absorbing_cost``."""
+    if form == "minus_cost":
+        return -absorbing_cost
+    c = min(max(absorbing_cost, 1 - ABSORBING_COST_CAP), ABSORBING_COST_CAP)
+    return reward_from_logits(torch.tensor(math.log(c / (1 - c))), form).item()
+
+
 @dataclass
 class LearnedCostConfig(ComboConfig):
     """The COMBO learner plus a cost classifier learned once before it."""
@@ -48,6 +73,10 @@ class LearnedCostConfig(ComboConfig):
     """Cost per step of the absorbing state after a termination (DAC-style): with 0, the learner maximises plain
     ``-c`` and, since every cost is positive, learns to end episodes early (measured: CAMERON on hopper-mixed fell
     within 10 steps); 1 makes a termination cost as much as staying maximally non-expert forever."""
+    reward_form: RewardForm = "minus_cost"
+    """How the cost ``c = sigmoid(z)`` becomes the learner's reward: ``minus_cost`` (``-c``), ``gail`` (``-log c``,
+    the paper's GAIL-form regulariser), or ``airl`` (the logit ``log(1 - c) - log c = -z``). The absorbing state's
+    reward is the same form at ``c = absorbing_cost`` (capped at 0.999, so the logit stays finite)."""
 
 
 class LearnedCostAgent(ModelBasedAgent):
@@ -66,11 +95,14 @@ class LearnedCostAgent(ModelBasedAgent):
         return {"actor": self.actor, "cost": self.cost_net}
 
     def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """``-c(s, a)``, computed when the batch is drawn, minus the absorbing state's discounted cost on terminations."""
+        """The cost's reward (``reward_form``), computed when the batch is drawn, plus the absorbing state's
+        discounted reward on terminations."""
         gamma = self.config.gamma
         with torch.no_grad():
-            absorbing = batch["done"] * gamma / (1 - gamma) * self.config.absorbing_cost
-            return -self.cost_net(batch["obs"], batch["action"]) - absorbing
+            absorbing = batch["done"] * gamma / (1 - gamma) * absorbing_reward(self.config.absorbing_cost,
+                                                                               self.config.reward_form)
+            z = self.cost_net.logits(batch["obs"], batch["action"])
+            return reward_from_logits(z, self.config.reward_form) + absorbing
 
     @torch.no_grad()
     def cost(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:

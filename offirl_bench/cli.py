@@ -68,6 +68,8 @@ def _add_eval(commands) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing run record")
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")
     p.add_argument("--no-cache", action="store_true", help="retrain cached artefacts (the dynamics ensemble)")
+    p.add_argument("--eval-every", type=int, metavar="UPDATES",
+                   help="learner updates between learning-curve points (default: the config's eval_every; 0: none)")
     add_threads_option(p)
     p.set_defaults(func=cmd_eval)
 
@@ -168,7 +170,8 @@ def cmd_eval(args) -> None:
     for seed in args.seed:
         request = RunRequest(agent=args.agent, task=args.task, seed=seed, budget=args.budget,
                              overrides=args.overrides, out_dir=args.out, device=args.device, resume=args.resume,
-                             overwrite=args.overwrite, tensorboard=args.tensorboard, use_cache=not args.no_cache)
+                             overwrite=args.overwrite, tensorboard=args.tensorboard, use_cache=not args.no_cache,
+                             eval_every=args.eval_every)
         path, record = run(request)
         final = record["final"]
         print(f"{record['task']}  {record['label']}  seed {seed}: normalised score {final['normalized_score']:.1f} "

@@ -18,6 +18,8 @@ import typing
 from offirl_bench.errors import UserError
 
 BUDGET_NAMES = ("smoke", "standard", "paper")
+BOOKKEEPING_FIELDS = ("log_every", "checkpoint_every", "eval_every")
+"""Fields that change how a run is watched, not what it learns: they never make a run a row of its own."""
 
 
 def budgets_of(config_cls: type) -> dict[str, dict]:
@@ -84,7 +86,7 @@ def config_identity(config, budget: str) -> dict:
     """The fields that differ from the budget's own values: what makes a run a distinct leaderboard row."""
     reference = make_config(type(config), budget)
     return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
-            if getattr(config, f.name) != getattr(reference, f.name)}
+            if f.name not in BOOKKEEPING_FIELDS and getattr(config, f.name) != getattr(reference, f.name)}
 
 
 def field_docs(config_cls: type) -> dict[str, str]:

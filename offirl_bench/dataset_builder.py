@@ -23,9 +23,9 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium.vector import AutoresetMode
 from tqdm import tqdm
 
+from offirl_bench.envs import EnvBatch
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import load_actor
@@ -104,10 +104,9 @@ def collect_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, seed:
     from minari.data_collector import EpisodeBuffer
 
     target = steps if steps is not None else episodes
-    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
-                        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED})
+    envs = EnvBatch(env_id, num_envs)
     started = num_envs
-    obs, _ = envs.reset(seed=[seed + i for i in range(num_envs)])
+    obs = envs.reset([seed + i for i in range(num_envs)])
     episode_seeds = [seed + i for i in range(num_envs)]
     current = [_new_episode(o) for o in obs]
     done_buffers: list = []
@@ -117,7 +116,7 @@ def collect_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, seed:
     try:
         while collected < target:
             action = act(obs.astype(np.float32))
-            obs, reward, terminated, truncated, _ = envs.step(action)
+            obs, reward, terminated, truncated = envs.step(action)
             finished = terminated | truncated
             for i in range(num_envs):
                 _append_step(current[i], obs[i], action[i], reward[i], terminated[i], truncated[i])
@@ -131,8 +130,7 @@ def collect_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, seed:
                 bar.update(min(gained, max(0, target - bar.n)))
                 episode_seeds[i] = reset_seeds[i] = seed + started
                 started += 1
-            obs_reset, _ = envs.reset(seed=reset_seeds, options={"reset_mask": finished})
-            obs = np.where(finished[:, None], obs_reset, obs)
+            obs = envs.reset_ended(obs, finished, reset_seeds)
             for i in np.flatnonzero(finished):
                 current[i] = _new_episode(obs[i])
     finally:

@@ -5,11 +5,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AutoresetMode
+
+from offirl_bench.envs import EnvBatch
+from offirl_bench.errors import UserError
 
 ActFn = Callable[[np.ndarray], np.ndarray]
+CostFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+SATURATED_COST = 0.99
+"""A learned cost above this counts as saturated: the learner's reward there has (almost) no gradient left."""
 
 
 @dataclass(frozen=True)
@@ -28,9 +32,10 @@ class EvalProtocol:
         return [self.first_seed + i for i in range(self.episodes)]
 
 
-def episode_returns(act: ActFn, env_id: str, env_kwargs: dict, seeds: list[int],
-                    num_envs: int = 10) -> tuple[np.ndarray, np.ndarray]:
-    """Run one episode per seed to its end; returns per-episode returns and lengths, in seed order.
+def episode_returns(act: ActFn, env_id: str, env_kwargs: dict, seeds: list[int], num_envs: int = 10,
+                    cost_fn: CostFn | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Run one episode per seed to its end; per-episode returns and lengths in seed order, and the learned cost
+    of every visited state-action pair when ``cost_fn`` is given (else ``None``).
 
     Episode ``j`` runs on environment ``j % num_envs``, so the set of episodes is
     fixed in advance and short episodes are not favoured over long ones.
@@ -39,26 +44,38 @@ def episode_returns(act: ActFn, env_id: str, env_kwargs: dict, seeds: list[int],
     queues = [list(range(j, len(seeds), num_envs)) for j in range(num_envs)]
     returns = np.zeros(len(seeds))
     lengths = np.zeros(len(seeds), dtype=np.int64)
-    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
-                        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED}, **env_kwargs)
-    try:
+    costs: list[np.ndarray] = []
+    with EnvBatch(env_id, num_envs, env_kwargs) as envs:
+        action_dim = envs.envs[0].action_space.shape
         current = [queue.pop(0) for queue in queues]
-        obs, _ = envs.reset(seed=[seeds[j] for j in current])
+        obs = envs.reset([seeds[j] for j in current])
         active = np.ones(num_envs, dtype=bool)
         while active.any():
-            obs, reward, terminated, truncated, _ = envs.step(act(obs.astype(np.float32)))
+            action = checked_actions(act(obs.astype(np.float32)), (num_envs, *action_dim))
+            if cost_fn is not None:
+                costs.append(np.asarray(cost_fn(obs[active].astype(np.float32), action[active]), dtype=np.float64))
+            obs, reward, terminated, truncated = envs.step(action)
             for i in np.flatnonzero(active):
                 returns[current[i]] += reward[i]
                 lengths[current[i]] += 1
             ended = terminated | truncated
             if ended.any():
                 obs = _start_next_episodes(envs, obs, ended, queues, current, active, seeds)
-    finally:
-        envs.close()
-    return returns, lengths
+    return returns, lengths, (np.concatenate(costs) if cost_fn is not None else None)
 
 
-def _start_next_episodes(envs, obs, ended, queues, current, active, seeds) -> np.ndarray:
+def checked_actions(action, shape: tuple[int, ...]) -> np.ndarray:
+    """The policy's actions as a float array of ``shape``; anything else is a one-line error naming what was wrong."""
+    if not isinstance(action, np.ndarray):
+        raise UserError(f"the agent's act() returned a {type(action).__name__}, not a numpy array of shape {shape}")
+    if action.shape != shape:
+        raise UserError(f"the agent's act() returned shape {action.shape}; expected {shape} (a batch of actions)")
+    if not np.issubdtype(action.dtype, np.number) or not np.isfinite(action).all():
+        raise UserError(f"the agent's act() returned non-finite or non-numeric actions (dtype {action.dtype})")
+    return action
+
+
+def _start_next_episodes(envs: EnvBatch, obs, ended, queues, current, active, seeds) -> np.ndarray:
     """Reset every environment whose episode ended; an idle one (its queue done) is reset only to stay steppable."""
     reset_seeds = [None] * len(current)
     for i in np.flatnonzero(ended & active):
@@ -67,8 +84,7 @@ def _start_next_episodes(envs, obs, ended, queues, current, active, seeds) -> np
             reset_seeds[i] = seeds[current[i]]
         else:
             active[i] = False
-    new_obs, _ = envs.reset(seed=reset_seeds, options={"reset_mask": ended})
-    return np.where(ended[:, None], new_obs, obs)
+    return envs.reset_ended(obs, ended, reset_seeds)
 
 
 def normalized_score(mean_return: float, ref_min: float, ref_max: float) -> float:
@@ -77,11 +93,16 @@ def normalized_score(mean_return: float, ref_min: float, ref_max: float) -> floa
 
 
 def evaluate(act: ActFn, env_id: str, env_kwargs: dict, protocol: EvalProtocol,
-             ref_min: float | None = None, ref_max: float | None = None) -> dict:
-    """Evaluate ``act`` under ``protocol``; the normalised score is included when reference scores are given."""
-    returns, lengths = episode_returns(act, env_id, env_kwargs, protocol.seeds(), protocol.num_envs)
+             ref_min: float | None = None, ref_max: float | None = None, cost_fn: CostFn | None = None) -> dict:
+    """Evaluate ``act`` under ``protocol``; the normalised score is included when reference scores are given, and
+    the learned cost on the visited pairs (its mean, and the fraction above :data:`SATURATED_COST`) when
+    ``cost_fn`` is."""
+    returns, lengths, costs = episode_returns(act, env_id, env_kwargs, protocol.seeds(), protocol.num_envs, cost_fn)
     result = {"returns": returns.tolist(), "lengths": lengths.tolist(), "mean_return": float(returns.mean()),
               "std_return": float(returns.std())}
     if ref_min is not None and ref_max is not None:
         result["normalized_score"] = normalized_score(result["mean_return"], ref_min, ref_max)
+    if costs is not None:
+        result["mean_cost"] = float(costs.mean())
+        result["cost_saturation"] = float((costs > SATURATED_COST).mean())
     return result

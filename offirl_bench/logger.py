@@ -1,5 +1,12 @@
 """The logger an agent is handed: metrics to CSV (and TensorBoard, optionally),
-progress bars, and resumable checkpoints in the run's folder."""
+progress bars, resumable checkpoints in the run's folder, and the learning curve.
+
+The learning curve needs nothing from an agent beyond logging its training metrics: the runner hands the
+logger an evaluation of the agent's current policy (:meth:`Logger.watch`), and every time a row of the
+``train`` section is logged at or past the next multiple of ``eval_every`` updates, the logger evaluates the
+policy and appends a row to ``metrics-curve.csv``. ``step`` in the ``train`` section is read as the agent's
+learner-update count. An agent that never logs ``train`` rows gets a final score and no curve.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +14,7 @@ import csv
 import os
 import sys
 from pathlib import Path
+from typing import Callable
 
 import torch
 from tqdm import tqdm
@@ -27,9 +35,25 @@ class Logger:
         self.quiet = quiet
         self._writers: dict[str, tuple] = {}
         self._tensorboard = _tensorboard_writer(self.run_dir) if tensorboard else None
+        self._evaluate_policy: Callable[[], dict] | None = None
+        self._eval_every = 0
+        self._next_curve_point = 0
+
+    def watch(self, evaluate_policy: Callable[[], dict], every: int) -> None:
+        """Evaluate the policy with ``evaluate_policy()`` every ``every`` learner updates (0: never)."""
+        self._evaluate_policy, self._eval_every = evaluate_policy, every
+        done = [row["step"] for row in read_metrics(self.run_dir, "curve")] if self.resume else []
+        self._next_curve_point = (max(done, default=0) // every + 1) * every if every > 0 else 0
 
     def log(self, step: int, metrics: dict, section: str = "train") -> None:
-        """Append one row of metrics (numbers or one-element tensors) at ``step``."""
+        """Append one row of metrics (numbers or one-element tensors) at ``step``; a ``train`` row may also
+        take a learning-curve point (see the module's docstring)."""
+        self._write_row(section, step, metrics)
+        if section == "train" and self._evaluate_policy is not None and 0 < self._next_curve_point <= step:
+            self._write_row("curve", step, self._evaluate_policy())
+            self._next_curve_point = (step // self._eval_every + 1) * self._eval_every
+
+    def _write_row(self, section: str, step: int, metrics: dict) -> None:
         row = {"step": int(step), **{k: float(v) for k, v in metrics.items()}}
         writer, handle = self._writer(section, list(row))
         writer.writerow({k: row.get(k, "") for k in writer.fieldnames})
@@ -86,6 +110,22 @@ class Logger:
         self._writers.clear()
         if self._tensorboard is not None:
             self._tensorboard.close()
+
+
+def read_metrics(run_dir: Path, section: str) -> list[dict]:
+    """The rows of ``metrics-<section>.csv`` as numbers, one per step (a step logged twice, as a resumed run may,
+    keeps its last row); ``[]`` if there is none."""
+    path = Path(run_dir) / f"metrics-{section}.csv"
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        rows = {}
+        for raw in csv.DictReader(f):
+            row = {k: float(v) for k, v in raw.items() if k and v not in ("", None)}
+            if "step" in row:
+                row["step"] = int(row["step"])
+                rows[row["step"]] = row
+    return [rows[step] for step in sorted(rows)]
 
 
 def _tensorboard_writer(run_dir: Path):

@@ -6,6 +6,7 @@ import dataclasses
 import random
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from offirl_bench.config import config_identity, make_config
 from offirl_bench.data import dataset_checksums, load_offline_data, task_reference_scores
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import evaluate
-from offirl_bench.logger import Logger
+from offirl_bench.logger import Logger, read_metrics
 from offirl_bench.nn import resolve_device
 from offirl_bench.results import (DEFAULT_RESULTS_DIR, SCHEMA_VERSION, package_versions, record_path, run_label,
                                   write_record)
@@ -41,6 +42,8 @@ class RunRequest:
     tensorboard: bool = False
     quiet: bool = False
     use_cache: bool = True
+    eval_every: int | None = None
+    """Learner updates between learning-curve points; ``None`` takes the config's ``eval_every`` (0: no curve)."""
 
 
 def seed_everything(seed: int) -> None:
@@ -69,15 +72,26 @@ def run(request: RunRequest) -> tuple[Path, dict]:
     logger = Logger(run_dir, resume=request.resume, tensorboard=request.tensorboard, quiet=request.quiet,
                     use_cache=request.use_cache)
     agent = agent_cls(config, seed=request.seed, device=str(device))
+    cost_fn = agent.cost if has_cost(agent) else None
+
+    def evaluate_policy() -> dict:
+        with isolated_rng():
+            result = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
+        return {k: v for k, v in result.items() if k in CURVE_KEYS}
+
+    logger.watch(evaluate_policy, curve_interval(request, config))
     started = time.perf_counter()
     try:
         agent.fit(data, logger=logger)
+    except SystemExit as exc:
+        raise UserError(f"{request.agent}'s fit() called sys.exit({exc.code!r}); the run has no record") from None
     finally:
         logger.close()
     train_s = time.perf_counter() - started
     agent.save(run_dir / "agent.pt")
     _say(request, f"evaluating on {task.env_id}: {task.protocol.episodes} episodes")
-    final = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max)
+    final = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
+    curve = learning_curve(run_dir)
     record = {
         "schema_version": SCHEMA_VERSION, "agent": agent_name(request.agent), "agent_spec": request.agent,
         "label": label, "task": task.id, "seed": request.seed, "budget": request.budget,
@@ -85,13 +99,45 @@ def run(request: RunRequest) -> tuple[Path, dict]:
         "uses_true_reward": true_reward, "env_id": task.env_id,
         "datasets": dataset_checksums(task),
         "reference_scores": {"ref_min_score": ref_min, "ref_max_score": ref_max},
-        "protocol": dataclasses.asdict(task.protocol), "final": final,
+        "protocol": dataclasses.asdict(task.protocol), "final": final, "curve": curve,
+        "best": max(curve, key=lambda point: point["normalized_score"]) if curve else None,
         "reward_quality": reward_quality(agent.cost, task) if has_cost(agent) else None,
         "extras": getattr(agent, "run_extras", lambda: {})(),
         "device": str(device), "train_s": train_s, "wall_s": time.perf_counter() - started,
         "versions": package_versions(),
     }
     return write_record(path, record), record
+
+
+CURVE_KEYS = ("mean_return", "normalized_score", "mean_cost", "cost_saturation")
+"""What a learning-curve point keeps of an evaluation."""
+
+
+def curve_interval(request: RunRequest, config) -> int:
+    """Learner updates between curve points: the request's, else the config's ``eval_every``, else 0 (none)."""
+    every = request.eval_every if request.eval_every is not None else getattr(config, "eval_every", 0)
+    if not isinstance(every, int) or every < 0:
+        raise UserError(f"eval_every must be a whole number >= 0, got {every!r}")
+    return every
+
+
+def learning_curve(run_dir: Path) -> list[dict]:
+    """The run's curve points, ``{updates, mean_return, normalized_score, ...}`` in update order."""
+    return [{"updates": row["step"], **{k: row[k] for k in CURVE_KEYS if k in row}}
+            for row in read_metrics(run_dir, "curve")]
+
+
+@contextmanager
+def isolated_rng():
+    """Python's, NumPy's and torch's global generators restored afterwards, so that evaluating the policy in the
+    middle of training leaves the training stream exactly as it was."""
+    python_state, numpy_state = random.getstate(), np.random.get_state()
+    with torch.random.fork_rng(devices=[]):
+        try:
+            yield
+        finally:
+            random.setstate(python_state)
+            np.random.set_state(numpy_state)
 
 
 def agent_name(spec: str) -> str:
