@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import random
 import sys
 import time
@@ -60,8 +61,11 @@ def run(request: RunRequest) -> tuple[Path, dict]:
     config = make_config(agent_cls.Config, request.budget, request.overrides)
     label = run_label(agent_name(request.agent), request.budget, config_identity(config, request.budget))
     path = record_path(request.out_dir, task.id, label, request.seed)
-    if path.exists() and not (request.resume or request.overwrite):
-        raise UserError(f"{path} exists; pass --overwrite to replace it or --resume to continue its run")
+    if path.exists() and not request.overwrite:
+        if not request.resume:
+            raise UserError(f"{path} exists; pass --overwrite to replace it (--resume skips finished runs)")
+        _say(request, f"{path} is finished; --resume leaves it as it is")
+        return path, json.loads(path.read_text())
     device = resolve_device(request.device)
     seed_everything(request.seed)
     true_reward = uses_true_reward(agent_cls)

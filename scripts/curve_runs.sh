@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# The learning-curve runs of issue 12, one lane per core: `bash scripts/curve_runs.sh long` (COMBO on hopper-medium
+# to 200k learner updates) and `bash scripts/curve_runs.sh forms` (ORIL and TGR on hopper-mixed at the standard
+# budget, once per reward form). Finished records are skipped; a killed run resumes from its checkpoint.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY="${PYTHON:-.venv/bin/python}"
+run() {  # out task agent seed [--set ...]
+  local out=$1 task=$2 agent=$3 seed=$4; shift 4
+  "$PY" -m offirl_bench.cli eval --agent "$agent" --task "$task" --seed "$seed" --threads 1 --out "$out" \
+    --resume "$@" || echo "curve_runs: $agent $task seed $seed $* failed" >&2
+}
+case "${1:?usage: curve_runs.sh long|forms}" in
+  long)
+    run leaderboard/curves hopper-medium combo 0 --set updates=200000 --eval-every 10000 ;;
+  forms)
+    for agent in oril tgr; do
+      for form in minus_cost gail airl; do
+        run leaderboard/diagnostics/reward-forms hopper-mixed "$agent" 0 --set reward_form=$form
+      done
+    done ;;
+esac
