@@ -8,6 +8,7 @@ from typing import ClassVar
 import torch
 
 from baselines.common import TorchAgent, sample_rows, to_tensors
+from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
 from offirl_bench.nn import SquashedGaussianActor, fused_adam
@@ -39,6 +40,12 @@ class BCConfig:
         "standard": {},
         "paper": {"hidden": 64, "layers": 3, "lr": 1e-4, "batch_size": 512, "updates": 100_000, "eval_every": 10_000},
     }
+    BOUNDS: ClassVar[dict] = {
+        **dict.fromkeys(("hidden", "layers", "batch_size", "log_every", "checkpoint_every"), AT_LEAST_ONE),
+        "updates": NON_NEGATIVE,
+        "eval_every": NON_NEGATIVE,
+        "lr": POSITIVE,
+    }
 
 
 class BC(TorchAgent):
@@ -49,9 +56,14 @@ class BC(TorchAgent):
     def build(self, dims: dict) -> None:
         """The actor, sized from the data."""
         self.dims = dims
-        self.actor = SquashedGaussianActor(dims["obs_dim"], dims["act_dim"], self.config.hidden, self.config.layers,
-                                           torch.tensor(dims["action_low"]),
-                                           torch.tensor(dims["action_high"])).to(self.device)
+        self.actor = SquashedGaussianActor(
+            dims["obs_dim"],
+            dims["act_dim"],
+            self.config.hidden,
+            self.config.layers,
+            torch.tensor(dims["action_low"]),
+            torch.tensor(dims["action_high"]),
+        ).to(self.device)
         self.optimiser = fused_adam(self.actor.parameters(), self.config.lr)
 
     def modules(self) -> dict:
@@ -82,8 +94,13 @@ class BC(TorchAgent):
         return {"updates": self.config.updates}
 
     def _state(self, update: int, generator: torch.Generator) -> dict:
-        return {"update": update, "actor": self.actor.state_dict(), "optimiser": self.optimiser.state_dict(),
-                "generator": generator.get_state(), "torch_rng": torch.get_rng_state()}
+        return {
+            "update": update,
+            "actor": self.actor.state_dict(),
+            "optimiser": self.optimiser.state_dict(),
+            "generator": generator.get_state(),
+            "torch_rng": torch.get_rng_state(),
+        }
 
     def _resume(self, logger: Logger, generator: torch.Generator) -> int:
         state = logger.load_checkpoint()

@@ -21,6 +21,7 @@ from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
 from offirl_bench.cli import add_threads_option, set_threads
 from offirl_bench.data import Transitions
 from offirl_bench.nn import fused_adam
+from offirl_bench.threads import adapt_threads
 
 OBS_DIM, ACT_DIM, ROWS = 11, 3, 20_000
 
@@ -30,10 +31,17 @@ def synthetic_hopper_data(rows: int = ROWS, seed: int = 0) -> Transitions:
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(rows, OBS_DIM)).astype(np.float32)
     obs[:, 0] = 1.25
-    return Transitions(obs=obs, action=rng.uniform(-1, 1, (rows, ACT_DIM)).astype(np.float32),
-                       next_obs=obs + 0.01, terminated=np.zeros(rows, bool), truncated=np.zeros(rows, bool),
-                       timestep=np.zeros(rows, np.int64), episode_id=np.zeros(rows, np.int64),
-                       episode_starts=obs[:1], reward=rng.normal(size=rows).astype(np.float32))
+    return Transitions(
+        obs=obs,
+        action=rng.uniform(-1, 1, (rows, ACT_DIM)).astype(np.float32),
+        next_obs=obs + 0.01,
+        terminated=np.zeros(rows, bool),
+        truncated=np.zeros(rows, bool),
+        timestep=np.zeros(rows, np.int64),
+        episode_id=np.zeros(rows, np.int64),
+        episode_starts=obs[:1],
+        reward=rng.normal(size=rows).astype(np.float32),
+    )
 
 
 def matmul_gflops(size: int = 1024, repeats: int = 20, dtype: torch.dtype = torch.float32) -> float:
@@ -44,15 +52,17 @@ def matmul_gflops(size: int = 1024, repeats: int = 20, dtype: torch.dtype = torc
         start = time.perf_counter()
         a @ b
         times.append(time.perf_counter() - start)
-    return 2 * size ** 3 / statistics.median(times) / 1e9
+    return 2 * size**3 / statistics.median(times) / 1e9
 
 
 def rate(step, repeats: int = 5, per_repeat: int = 30, warmup: int = 10) -> float:
-    """Median calls per second of ``step`` over ``repeats`` timed blocks."""
+    """Median calls per second of ``step`` over ``repeats`` timed blocks (``--threads auto`` follows the load
+    between blocks, as a run's progress bar lets it)."""
     for _ in range(warmup):
         step()
     rates = []
     for _ in range(repeats):
+        adapt_threads()
         start = time.perf_counter()
         for _ in range(per_repeat):
             step()
@@ -71,11 +81,20 @@ def flops_of(step) -> int:
 def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10):
     """One COMBO learner update at the given sizes (model rollouts every 1000 updates, as in the paper)."""
     data = synthetic_hopper_data()
-    config = ComboConfig(hidden=hidden, layers=layers, batch_size=batch, cql_samples=samples,
-                         rollout_every=1000, rollout_batch=5000)
+    config = ComboConfig(
+        hidden=hidden, layers=layers, batch_size=batch, cql_samples=samples, rollout_every=1000, rollout_batch=5000
+    )
     model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(), with_reward=True)
-    learner = ComboLearner(config, data, model, "Hopper-v5", -np.ones(ACT_DIM), np.ones(ACT_DIM),
-                           torch.Generator().manual_seed(0), torch.device("cpu"))
+    learner = ComboLearner(
+        config,
+        data,
+        model,
+        "Hopper-v5",
+        -np.ones(ACT_DIM),
+        np.ones(ACT_DIM),
+        torch.Generator().manual_seed(0),
+        torch.device("cpu"),
+    )
     learner.rollout()
     learner.updates = 1
     return lambda: learner.update(lambda b: b["true_reward"])
@@ -119,9 +138,16 @@ def run_benchmarks(repeats: int = 5) -> list[dict]:
     for name, (make, precision) in CASES.items():
         step = make()
         flops = flops_of(step)
-        rows.append({"case": name, "updates_per_s": rate(step, repeats=repeats), "gflop_per_update": flops / 1e9,
-                     "matmul_limit_per_s": peaks[precision] * 1e9 / flops, "matmul_gflops": peaks[precision],
-                     "precision": precision})
+        rows.append(
+            {
+                "case": name,
+                "updates_per_s": rate(step, repeats=repeats),
+                "gflop_per_update": flops / 1e9,
+                "matmul_limit_per_s": peaks[precision] * 1e9 / flops,
+                "matmul_gflops": peaks[precision],
+                "precision": precision,
+            }
+        )
     return rows
 
 
@@ -140,8 +166,10 @@ def _cmd(args) -> None:
     rows = []
     for row in run_benchmarks(repeats=args.repeats):
         rows.append(row)
-        print(f"{row['case']:<58} {row['updates_per_s']:8.1f} updates/s   matmul limit "
-              f"{row['matmul_limit_per_s']:8.1f}/s ({row['gflop_per_update']:.2f} GFLOP/update, "
-              f"{row['matmul_gflops']:.0f} GFLOP/s)")
+        print(
+            f"{row['case']:<58} {row['updates_per_s']:8.1f} updates/s   matmul limit "
+            f"{row['matmul_limit_per_s']:8.1f}/s ({row['gflop_per_update']:.2f} GFLOP/update, "
+            f"{row['matmul_gflops']:.0f} GFLOP/s)"
+        )
     if args.out:
         args.out.write_text(json.dumps(rows, indent=2) + "\n")

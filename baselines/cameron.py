@@ -20,6 +20,7 @@ from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
 from baselines.cost import LearnedCostAgent, LearnedCostConfig
 from baselines.idle import GeneratorLoss, IdleConfig, idle_batch, make_idle
+from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
 from offirl_bench.nn import fused_adam
@@ -69,13 +70,59 @@ class CameronConfig(LearnedCostConfig):
     """Share of exploratory pairs (``mu_D``) in the cost buffer."""
 
     BUDGETS: ClassVar[dict] = {
-        "smoke": {**ComboConfig.BUDGETS["smoke"], "iterations": 3, "updates": 30, "idle_updates": 5,
-                  "idle_hidden": 8, "idle_batch_size": 16, "resample_pool": 64, "resampled_rollouts": 8,
-                  "cost_samples": 64, "cost_updates": 3, "cost_batch_size": 32, "cost_hidden": 8, "rollout_every": 0},
-        "standard": {**ComboConfig.BUDGETS["standard"], "cost_updates": 25, "rollout_batch": 128, "rollout_every": 0,
-                     "rollout_retain": 20},
-        "paper": {**ComboConfig.BUDGETS["paper"], "iterations": 1500, "updates": 750_000, "cost_updates": 25,
-                  "rollout_batch": 128, "rollout_every": 0, "rollout_retain": 20},
+        "smoke": {
+            **ComboConfig.BUDGETS["smoke"],
+            "iterations": 3,
+            "updates": 30,
+            "idle_updates": 5,
+            "idle_hidden": 8,
+            "idle_batch_size": 16,
+            "resample_pool": 64,
+            "resampled_rollouts": 8,
+            "cost_samples": 64,
+            "cost_updates": 3,
+            "cost_batch_size": 32,
+            "cost_hidden": 8,
+            "rollout_every": 0,
+        },
+        "standard": {
+            **ComboConfig.BUDGETS["standard"],
+            "cost_updates": 25,
+            "rollout_batch": 128,
+            "rollout_every": 0,
+            "rollout_retain": 20,
+        },
+        "paper": {
+            **ComboConfig.BUDGETS["paper"],
+            "iterations": 1500,
+            "updates": 750_000,
+            "cost_updates": 25,
+            "rollout_batch": 128,
+            "rollout_every": 0,
+            "rollout_retain": 20,
+        },
+    }
+    BOUNDS: ClassVar[dict] = {
+        **dict.fromkeys(
+            (
+                "iterations",
+                "idle_hidden",
+                "idle_layers",
+                "idle_batch_size",
+                "resample_pool",
+                "resampled_rollouts",
+                "cost_samples",
+                "cost_buffer_size",
+            ),
+            AT_LEAST_ONE,
+        ),
+        "idle_updates": NON_NEGATIVE,
+        "idle_lr": POSITIVE,
+        "idle_lambda": NON_NEGATIVE,
+        "eta": DISCOUNT,
+        "f_A": NON_NEGATIVE,
+        "f_B": NON_NEGATIVE,
+        "f_D": NON_NEGATIVE,
     }
 
 
@@ -87,22 +134,33 @@ class CAMERON(LearnedCostAgent):
     def prepare_reward(self, data: OfflineData, logger: Logger, checkpoint: dict | None) -> None:
         """Build the two Idle learners, the cost optimiser and the cost replay buffer (restored when resuming)."""
         real = self.learner.real
-        self.idle = {name: make_idle(real, self._idle_config(discount))
-                     for name, discount in (("gamma", self.config.gamma), ("eta", self.config.eta))}
+        self.idle = {
+            name: make_idle(real, self._idle_config(discount))
+            for name, discount in (("gamma", self.config.gamma), ("eta", self.config.eta))
+        }
         self.cost_opt = fused_adam(self.cost_net.parameters(), self.config.cost_lr)
         self.starts = torch.as_tensor(data.all().episode_starts, device=self.device)
         self.exploratory = to_tensors(data.exploratory, self.device, ("obs", "action"))
         self.expert = to_tensors(data.expert, self.device, ("obs", "action"))
-        self.cost_buffer = {"obs": torch.zeros(0, data.obs_dim, device=self.device),
-                            "action": torch.zeros(0, data.act_dim, device=self.device)}
+        self.cost_buffer = {
+            "obs": torch.zeros(0, data.obs_dim, device=self.device),
+            "action": torch.zeros(0, data.act_dim, device=self.device),
+        }
         self.iteration = 0
         if checkpoint is not None:
             self._restore(checkpoint)
 
     def _idle_config(self, discount: float) -> IdleConfig:
         c = self.config
-        return IdleConfig(discount=discount, hidden=c.idle_hidden, layers=c.idle_layers, lr=c.idle_lr,
-                          batch_size=c.idle_batch_size, lam=c.idle_lambda, generator_loss=c.idle_generator_loss)
+        return IdleConfig(
+            discount=discount,
+            hidden=c.idle_hidden,
+            layers=c.idle_layers,
+            lr=c.idle_lr,
+            batch_size=c.idle_batch_size,
+            lam=c.idle_lambda,
+            generator_loss=c.idle_generator_loss,
+        )
 
     def policy_sample(self, states: torch.Tensor) -> torch.Tensor:
         """Actions of the current policy (sampled), for Idle's targets."""
@@ -114,15 +172,17 @@ class CAMERON(LearnedCostAgent):
         per_iteration = max(1, self.config.updates // self.config.iterations)
         bar = logger.progress(self.config.iterations, "CAMERON", initial=self.iteration)
         while self.iteration < self.config.iterations:
-            metrics = self._idle_step()                                          # step 1
+            metrics = self._idle_step()  # step 1
             self.learner.rollout(self.learner.random_states(self.config.rollout_batch))  # step 2
-            self._fill_cost_buffer(self._mu_idle(), self._mu_rollout())          # steps 3 and 4
-            metrics["cost_loss"] = self._cost_step()                             # step 5
-            for _ in range(per_iteration):                                       # step 6
+            self._fill_cost_buffer(self._mu_idle(), self._mu_rollout())  # steps 3 and 4
+            metrics["cost_loss"] = self._cost_step()  # step 5
+            for _ in range(per_iteration):  # step 6
                 learner_metrics = self.learner.update(self.reward)
             self.iteration += 1
-            logger.log(self.learner.updates, {**{k: float(v) for k, v in metrics.items()},
-                                              **{k: v.item() for k, v in learner_metrics.items()}})
+            logger.log(
+                self.learner.updates,
+                {**{k: float(v) for k, v in metrics.items()}, **{k: v.item() for k, v in learner_metrics.items()}},
+            )
             self.save_checkpoint(logger)
             bar.update(1)
         bar.close()
@@ -131,8 +191,11 @@ class CAMERON(LearnedCostAgent):
         metrics = {}
         for name, idle in self.idle.items():
             for _ in range(self.config.idle_updates):
-                out = idle.update(idle_batch(self.learner.real, self.config.idle_batch_size, self.learner.generator),
-                                  self.policy_sample, self.learner.generator)
+                out = idle.update(
+                    idle_batch(self.learner.real, self.config.idle_batch_size, self.learner.generator),
+                    self.policy_sample,
+                    self.learner.generator,
+                )
             metrics.update({f"idle_{name}_{k}": v.item() for k, v in out.items()})
         return metrics
 
@@ -153,8 +216,9 @@ class CAMERON(LearnedCostAgent):
         pool = torch.randint(len(real["obs"]), (self.config.resample_pool,), generator=g, device=self.device)
         s0 = self.starts[torch.randint(len(self.starts), (len(pool),), generator=g, device=self.device)]
         log_odds = self.idle["gamma"].log_ratio(s0, real["obs"][pool], real["action"][pool])
-        picked = torch.multinomial(torch.softmax(log_odds, 0), self.config.resampled_rollouts, replacement=True,
-                                   generator=g)
+        picked = torch.multinomial(
+            torch.softmax(log_odds, 0), self.config.resampled_rollouts, replacement=True, generator=g
+        )
         rows = self.learner.simulate(real["obs"][pool[picked]], self.config.rollout_horizon)
         weights = self.config.eta ** rows["t"]
         chosen = torch.multinomial(weights / weights.sum(), self.config.cost_samples, replacement=True, generator=g)
@@ -169,7 +233,7 @@ class CAMERON(LearnedCostAgent):
         parts = [sample_rows(source, count, g) for count, source in zip(counts, sources) if count]
         for key in self.cost_buffer:
             merged = torch.cat([self.cost_buffer[key], *[p[key] for p in parts]])
-            self.cost_buffer[key] = merged[-self.config.cost_buffer_size:]
+            self.cost_buffer[key] = merged[-self.config.cost_buffer_size :]
 
     def _cost_step(self) -> float:
         """``cost_updates`` updates of ``-mean_Dcost log c - mean_DE log(1 - c)``."""
@@ -187,10 +251,14 @@ class CAMERON(LearnedCostAgent):
 
     def checkpoint_extras(self) -> dict:
         """Idle learners, cost network and optimiser, cost buffer and the iteration count."""
-        return {"cost": self.cost_net.state_dict(), "cost_opt": self.cost_opt.state_dict(),
-                "idle": {n: i.state_dict() for n, i in self.idle.items()},
-                "idle_opt": {n: i.optimiser_state() for n, i in self.idle.items()},
-                "cost_buffer": {k: v.cpu() for k, v in self.cost_buffer.items()}, "iteration": self.iteration}
+        return {
+            "cost": self.cost_net.state_dict(),
+            "cost_opt": self.cost_opt.state_dict(),
+            "idle": {n: i.state_dict() for n, i in self.idle.items()},
+            "idle_opt": {n: i.optimiser_state() for n, i in self.idle.items()},
+            "cost_buffer": {k: v.cpu() for k, v in self.cost_buffer.items()},
+            "iteration": self.iteration,
+        }
 
     def _restore(self, checkpoint: dict) -> None:
         self.cost_net.load_state_dict(checkpoint["cost"])

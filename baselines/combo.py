@@ -11,14 +11,16 @@ hands it: the true reward for COMBO, ``-cost`` for the IRL agents built on it
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, ClassVar
+from typing import ClassVar
 
 import torch
 
 from baselines.common import TorchAgent, sample_rows
 from baselines.dynamics import DynamicsConfig, Precision, cached_dynamics, rollout_error
 from baselines.termination import termination_fn
+from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, FRACTION, NON_NEGATIVE, POSITIVE, Bound
 from offirl_bench.data import OfflineData, Transitions
 from offirl_bench.logger import Logger
 from offirl_bench.nn import SquashedGaussianActor
@@ -45,7 +47,8 @@ class ComboConfig:
     real_fraction: float = 0.5
     """Fraction ``f`` of each batch drawn from the data; the rest from model rollouts."""
     beta: float = -1.0
-    """Weight of the conservative term; negative means the paper's value for the environment (5 Hopper/Ant, 1 HalfCheetah)."""
+    """Weight of the conservative term; negative means the paper's value for the environment (5 Hopper/Ant,
+    1 HalfCheetah)."""
     cql_samples: int = 10
     """Sampled actions per state for each of the three sets in the conservative logsumexp."""
     rollout_horizon: int = 5
@@ -84,21 +87,75 @@ class ComboConfig:
     """``float32``, or ``bfloat16`` for the ensemble's hidden-to-hidden layers (faster on CPUs with AMX and on GPUs)."""
 
     BUDGETS: ClassVar[dict] = {
-        "smoke": {"hidden": 16, "layers": 2, "batch_size": 64, "cql_samples": 2, "rollout_batch": 32,
-                  "rollout_every": 10, "updates": 30, "log_every": 10, "checkpoint_every": 15, "model_members": 3,
-                  "model_elites": 2, "model_hidden": 16, "model_layers": 2, "model_updates_per_epoch": 10,
-                  "model_max_epochs": 2, "model_error_starts": 5, "eval_every": 0},
+        "smoke": {
+            "hidden": 16,
+            "layers": 2,
+            "batch_size": 64,
+            "cql_samples": 2,
+            "rollout_batch": 32,
+            "rollout_every": 10,
+            "updates": 30,
+            "log_every": 10,
+            "checkpoint_every": 15,
+            "model_members": 3,
+            "model_elites": 2,
+            "model_hidden": 16,
+            "model_layers": 2,
+            "model_updates_per_epoch": 10,
+            "model_max_epochs": 2,
+            "model_error_starts": 5,
+            "eval_every": 0,
+        },
         "standard": {"lr": 3e-4},
-        "paper": {"updates": 750_000, "model_max_epochs": 200, "rollout_batch": 50_000, "rollout_every": 1_000,
-                  "eval_every": 25_000},
+        "paper": {
+            "updates": 750_000,
+            "model_max_epochs": 200,
+            "rollout_batch": 50_000,
+            "rollout_every": 1_000,
+            "eval_every": 25_000,
+        },
+    }
+    BOUNDS: ClassVar[dict] = {
+        **dict.fromkeys(
+            (
+                "hidden",
+                "layers",
+                "batch_size",
+                "cql_samples",
+                "rollout_horizon",
+                "rollout_batch",
+                "rollout_retain",
+                "log_every",
+                "checkpoint_every",
+                "model_members",
+                "model_elites",
+                "model_hidden",
+                "model_layers",
+                "model_updates_per_epoch",
+                "model_max_epochs",
+                "model_patience",
+            ),
+            AT_LEAST_ONE,
+        ),
+        **dict.fromkeys(("updates", "rollout_every", "eval_every", "model_error_starts"), NON_NEGATIVE),
+        "lr": POSITIVE,
+        "gamma": DISCOUNT,
+        "real_fraction": FRACTION,
+        "beta": Bound(-1),
     }
 
     def dynamics(self) -> DynamicsConfig:
         """The ensemble's own config."""
-        return DynamicsConfig(members=self.model_members, elites=self.model_elites, hidden=self.model_hidden,
-                              layers=self.model_layers, updates_per_epoch=self.model_updates_per_epoch,
-                              max_epochs=self.model_max_epochs, patience=self.model_patience,
-                              precision=self.model_precision)
+        return DynamicsConfig(
+            members=self.model_members,
+            elites=self.model_elites,
+            hidden=self.model_hidden,
+            layers=self.model_layers,
+            updates_per_epoch=self.model_updates_per_epoch,
+            max_epochs=self.model_max_epochs,
+            patience=self.model_patience,
+            precision=self.model_precision,
+        )
 
 
 class ModelBuffer:
@@ -106,11 +163,13 @@ class ModelBuffer:
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, device: torch.device):
         self.capacity, self.size, self.pointer = capacity, 0, 0
-        self.data = {"obs": torch.zeros(capacity, obs_dim, device=device),
-                     "action": torch.zeros(capacity, act_dim, device=device),
-                     "next_obs": torch.zeros(capacity, obs_dim, device=device),
-                     "done": torch.zeros(capacity, device=device),
-                     "true_reward": torch.zeros(capacity, device=device)}
+        self.data = {
+            "obs": torch.zeros(capacity, obs_dim, device=device),
+            "action": torch.zeros(capacity, act_dim, device=device),
+            "next_obs": torch.zeros(capacity, obs_dim, device=device),
+            "done": torch.zeros(capacity, device=device),
+            "true_reward": torch.zeros(capacity, device=device),
+        }
 
     def add(self, rows: dict[str, torch.Tensor]) -> None:
         """Append rows, overwriting the oldest once full."""
@@ -139,17 +198,36 @@ class ModelBuffer:
 class ComboLearner:
     """SAC on mixed real and model batches with COMBO's conservative critic term."""
 
-    def __init__(self, config: ComboConfig, real: Transitions, dynamics, env_id: str, action_low, action_high,
-                 generator: torch.Generator, device: torch.device):
+    def __init__(
+        self,
+        config: ComboConfig,
+        real: Transitions,
+        dynamics,
+        env_id: str,
+        action_low,
+        action_high,
+        generator: torch.Generator,
+        device: torch.device,
+    ):
         self.config, self.dynamics, self.generator, self.device = config, dynamics, generator, device
         obs_dim, act_dim = real.obs.shape[1], real.action.shape[1]
-        sac_config = SACConfig(hidden=config.hidden, layers=config.layers, actor_lr=config.lr, critic_lr=config.lr,
-                               alpha_lr=config.lr, gamma=config.gamma)
-        self.sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high)).to(device)
-        self.real = {"obs": torch.as_tensor(real.obs, device=device),
-                     "action": torch.as_tensor(real.action, device=device),
-                     "next_obs": torch.as_tensor(real.next_obs, device=device),
-                     "done": torch.as_tensor(real.terminated, dtype=torch.float32, device=device)}
+        sac_config = SACConfig(
+            hidden=config.hidden,
+            layers=config.layers,
+            actor_lr=config.lr,
+            critic_lr=config.lr,
+            alpha_lr=config.lr,
+            gamma=config.gamma,
+        )
+        self.sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high)).to(
+            device
+        )
+        self.real = {
+            "obs": torch.as_tensor(real.obs, device=device),
+            "action": torch.as_tensor(real.action, device=device),
+            "next_obs": torch.as_tensor(real.next_obs, device=device),
+            "done": torch.as_tensor(real.terminated, dtype=torch.float32, device=device),
+        }
         if real.reward is not None:
             self.real["true_reward"] = torch.as_tensor(real.reward, device=device)
         capacity = config.rollout_batch * config.rollout_horizon * config.rollout_retain
@@ -177,9 +255,17 @@ class ComboLearner:
             action, _ = self.sac.actor.sample(obs)
             next_obs, reward = self.dynamics.step(obs, action, self.generator)
             done = self.terminated(next_obs)
-            rows.append({"obs": obs, "action": action, "next_obs": next_obs, "done": done.float(),
-                         "true_reward": reward if reward is not None else torch.zeros(len(obs), device=self.device),
-                         "t": torch.full((len(obs),), t, device=self.device), "rollout": rollout})
+            rows.append(
+                {
+                    "obs": obs,
+                    "action": action,
+                    "next_obs": next_obs,
+                    "done": done.float(),
+                    "true_reward": reward if reward is not None else torch.zeros(len(obs), device=self.device),
+                    "t": torch.full((len(obs),), t, device=self.device),
+                    "rollout": rollout,
+                }
+            )
             obs, rollout = next_obs[~done], rollout[~done]
             if len(obs) == 0:
                 break
@@ -215,13 +301,16 @@ class ComboLearner:
         next_rep = model_next.repeat_interleave(samples, 0)
         with torch.no_grad():
             uniform = self.action_low + self.action_range * torch.rand(
-                (m * samples, self.action_range.shape[0]), generator=self.generator, device=self.device)
+                (m * samples, self.action_range.shape[0]), generator=self.generator, device=self.device
+            )
             pi_now, logp_now = sac.actor.sample(obs_rep)
             pi_next, logp_next = sac.actor.sample(next_rep)
         states = torch.cat([obs_rep, obs_rep, obs_rep])
         actions = torch.cat([uniform, pi_now, pi_next])
         q_all = sac.q_values(states, actions).view(2, 3, m, samples)
-        log_density = torch.stack([self.uniform_log_density.expand(m * samples), logp_now, logp_next]).view(1, 3, m, samples)
+        log_density = torch.stack([self.uniform_log_density.expand(m * samples), logp_now, logp_next]).view(
+            1, 3, m, samples
+        )
         corrected = (q_all - log_density).permute(0, 2, 1, 3).reshape(2, m, 3 * samples)
         pushed_up = torch.logsumexp(corrected, dim=-1).mean(-1)
         pushed_down = q[:, :n].mean(-1)
@@ -230,8 +319,13 @@ class ComboLearner:
 
     def state(self) -> dict:
         """Everything needed to resume the learner."""
-        return {"sac": self.sac.state_dict(), "optim": self.sac.optimiser_state(), "buffer": self.model_buffer.state(),
-                "generator": self.generator.get_state(), "updates": self.updates}
+        return {
+            "sac": self.sac.state_dict(),
+            "optim": self.sac.optimiser_state(),
+            "buffer": self.model_buffer.state(),
+            "generator": self.generator.get_state(),
+            "updates": self.updates,
+        }
 
     def load_state(self, state: dict) -> None:
         """Restore what :meth:`state` returned."""
@@ -256,9 +350,14 @@ class ModelBasedAgent(TorchAgent):
     def build(self, dims: dict) -> None:
         """An actor of the learner's shape (``fit`` replaces it with the learner's own)."""
         self.dims = dims
-        self.actor = SquashedGaussianActor(dims["obs_dim"], dims["act_dim"], self.config.hidden, self.config.layers,
-                                           torch.tensor(dims["action_low"]),
-                                           torch.tensor(dims["action_high"])).to(self.device)
+        self.actor = SquashedGaussianActor(
+            dims["obs_dim"],
+            dims["act_dim"],
+            self.config.hidden,
+            self.config.layers,
+            torch.tensor(dims["action_low"]),
+            torch.tensor(dims["action_high"]),
+        ).to(self.device)
 
     def modules(self) -> dict:
         """The actor."""
@@ -270,15 +369,24 @@ class ModelBasedAgent(TorchAgent):
         everything = data.all()
         started = time.perf_counter()
         self.model, self.model_report = cached_dynamics(
-            everything, data.env_id, self.config.dynamics(), self.dynamics_with_reward, self.seed, self.device,
-            use_cache=logger.use_cache, logger=logger)
+            everything,
+            data.env_id,
+            self.config.dynamics(),
+            self.dynamics_with_reward,
+            self.seed,
+            self.device,
+            use_cache=logger.use_cache,
+            logger=logger,
+        )
         if self.config.model_error_starts > 0:
-            self.model_report["rollout_error"] = rollout_error(self.model, everything, data.env_id,
-                                                               starts=self.config.model_error_starts, seed=self.seed)
+            self.model_report["rollout_error"] = rollout_error(
+                self.model, everything, data.env_id, starts=self.config.model_error_starts, seed=self.seed
+            )
         self.model_report["wall_s"] = time.perf_counter() - started
         torch.manual_seed(self.seed + 1)  # the same learner whether the ensemble was trained or cached
-        self.learner = ComboLearner(self.config, everything, self.model, data.env_id, data.action_low,
-                                    data.action_high, generator, self.device)
+        self.learner = ComboLearner(
+            self.config, everything, self.model, data.env_id, data.action_low, data.action_high, generator, self.device
+        )
         self.actor = self.learner.sac.actor
         checkpoint = logger.load_checkpoint()
         self.prepare_reward(data, logger, checkpoint)
@@ -313,8 +421,9 @@ class ModelBasedAgent(TorchAgent):
 
     def save_checkpoint(self, logger: Logger) -> None:
         """Write the learner's and the subclass's state."""
-        logger.save_checkpoint({"learner": self.learner.state(), "torch_rng": torch.get_rng_state(),
-                                **self.checkpoint_extras()})
+        logger.save_checkpoint(
+            {"learner": self.learner.state(), "torch_rng": torch.get_rng_state(), **self.checkpoint_extras()}
+        )
 
     def run_extras(self) -> dict:
         """Update counts and the dynamics ensemble's quality."""
@@ -330,4 +439,3 @@ class COMBO(ModelBasedAgent):
     def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Dataset rewards on real rows, the model's reward head on model rows."""
         return batch["true_reward"]
-

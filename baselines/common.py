@@ -63,11 +63,18 @@ class TorchAgent:
 
     def save(self, path: Path) -> None:
         """Write the config, the data dimensions and every module's weights."""
-        torch.save({"config": dataclasses.asdict(self.config), "dims": self.dims, "seed": self.seed,
-                    "modules": {k: m.state_dict() for k, m in self.modules().items()}}, path)
+        torch.save(
+            {
+                "config": dataclasses.asdict(self.config),
+                "dims": self.dims,
+                "seed": self.seed,
+                "modules": {k: m.state_dict() for k, m in self.modules().items()},
+            },
+            path,
+        )
 
     @classmethod
-    def load(cls, path: Path, device: str = "cpu") -> "TorchAgent":
+    def load(cls, path: Path, device: str = "cpu") -> TorchAgent:
         """Read an agent written by :meth:`save` (``weights_only``, so no code runs on load)."""
         try:
             blob = torch.load(path, map_location="cpu", weights_only=True)
@@ -75,15 +82,19 @@ class TorchAgent:
             agent.build(blob["dims"])
             for name, module in agent.modules().items():
                 module.load_state_dict(blob["modules"][name])
-        except Exception as exc:  # noqa: BLE001 - unreadable or mismatched, one message
+        except Exception as exc:
             raise UserError(f"cannot load agent checkpoint {path}: {type(exc).__name__}: {exc}") from exc
         return agent
 
 
 def data_dims(data: OfflineData) -> dict:
     """The sizes and action bounds the networks are built for."""
-    return {"obs_dim": data.obs_dim, "act_dim": data.act_dim, "action_low": data.action_low.tolist(),
-            "action_high": data.action_high.tolist()}
+    return {
+        "obs_dim": data.obs_dim,
+        "act_dim": data.act_dim,
+        "action_low": data.action_low.tolist(),
+        "action_high": data.action_high.tolist(),
+    }
 
 
 def to_tensors(transitions, device: torch.device, keys=("obs", "action", "next_obs")) -> dict[str, torch.Tensor]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
@@ -13,6 +13,7 @@ from torch.nn import functional as F
 
 from baselines.combo import ComboConfig, ModelBasedAgent
 from baselines.common import sample_rows, to_tensors
+from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
 from offirl_bench.nn import fused_adam, mlp
@@ -78,6 +79,13 @@ class LearnedCostConfig(ComboConfig):
     the paper's GAIL-form regulariser), or ``airl`` (the logit ``log(1 - c) - log c = -z``). The absorbing state's
     reward is the same form at ``c = absorbing_cost`` (capped at 0.999, so the logit stays finite)."""
 
+    BOUNDS: ClassVar[dict] = {
+        **dict.fromkeys(("cost_hidden", "cost_layers", "cost_batch_size"), AT_LEAST_ONE),
+        "cost_updates": NON_NEGATIVE,
+        "cost_lr": POSITIVE,
+        "absorbing_cost": NON_NEGATIVE,
+    }
+
 
 class LearnedCostAgent(ModelBasedAgent):
     """A model-based agent whose reward is ``-c(s, a)`` for a cost learned from the data, never from rewards."""
@@ -87,8 +95,9 @@ class LearnedCostAgent(ModelBasedAgent):
     def build(self, dims: dict) -> None:
         """The actor and the cost network."""
         super().build(dims)
-        self.cost_net = CostNetwork(dims["obs_dim"], dims["act_dim"], self.config.cost_hidden,
-                                    self.config.cost_layers).to(self.device)
+        self.cost_net = CostNetwork(
+            dims["obs_dim"], dims["act_dim"], self.config.cost_hidden, self.config.cost_layers
+        ).to(self.device)
 
     def modules(self) -> dict:
         """The actor and the cost network."""
@@ -99,8 +108,12 @@ class LearnedCostAgent(ModelBasedAgent):
         discounted reward on terminations."""
         gamma = self.config.gamma
         with torch.no_grad():
-            absorbing = batch["done"] * gamma / (1 - gamma) * absorbing_reward(self.config.absorbing_cost,
-                                                                               self.config.reward_form)
+            absorbing = (
+                batch["done"]
+                * gamma
+                / (1 - gamma)
+                * absorbing_reward(self.config.absorbing_cost, self.config.reward_form)
+            )
             z = self.cost_net.logits(batch["obs"], batch["action"])
             return reward_from_logits(z, self.config.reward_form) + absorbing
 
@@ -127,8 +140,10 @@ class LearnedCostAgent(ModelBasedAgent):
         generator = self.learner.generator
         bar = logger.progress(self.config.cost_updates, f"{type(self).__name__} cost")
         for update in range(1, self.config.cost_updates + 1):
-            loss = self.cost_loss(sample_rows(expert, self.config.cost_batch_size, generator),
-                                  sample_rows(exploratory, self.config.cost_batch_size, generator))
+            loss = self.cost_loss(
+                sample_rows(expert, self.config.cost_batch_size, generator),
+                sample_rows(exploratory, self.config.cost_batch_size, generator),
+            )
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()

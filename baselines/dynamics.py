@@ -75,7 +75,8 @@ class DynamicsEnsemble(nn.Module):
         self.register_buffer("elite_index", torch.arange(config.elites))
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean and soft-clamped log-variance, ``(members, batch, out_dim)``; inputs ``(batch, .)`` or ``(members, batch, .)``."""
+        """Mean and soft-clamped log-variance, ``(members, batch, out_dim)``; inputs ``(batch, .)`` or
+        ``(members, batch, .)``."""
         x = (torch.cat([obs, action], -1) - self.input_mean) / self.input_std
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.config.members, -1, -1)
@@ -93,8 +94,7 @@ class DynamicsEnsemble(nn.Module):
         mean, logvar = self(obs, action)
         nll = (((mean - target) ** 2) * torch.exp(-logvar) + logvar).mean(dim=(1, 2)).sum()
         bounds = 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
-        decay = sum(wd * layer.weight.pow(2).sum() / 2
-                    for wd, layer in zip(WEIGHT_DECAYS, [*self.hidden, self.head]))
+        decay = sum(wd * layer.weight.pow(2).sum() / 2 for wd, layer in zip(WEIGHT_DECAYS, [*self.hidden, self.head]))
         return nll + bounds + decay
 
     @torch.no_grad()
@@ -106,8 +106,9 @@ class DynamicsEnsemble(nn.Module):
         mean, logvar = self(obs, action)
         noise = torch.randn(mean.shape, generator=generator, device=mean.device)
         sample = mean + noise * (0.5 * logvar).exp()
-        pick = self.elite_index[torch.randint(len(self.elite_index), (len(obs),), generator=generator,
-                                              device=obs.device)]
+        pick = self.elite_index[
+            torch.randint(len(self.elite_index), (len(obs),), generator=generator, device=obs.device)
+        ]
         chosen = sample[pick, torch.arange(len(obs), device=obs.device)]
         next_obs = obs + chosen[:, : self.obs_dim]
         return next_obs, (chosen[:, self.obs_dim] if self.with_reward else None)
@@ -124,8 +125,9 @@ def _targets(data: Transitions, with_reward: bool) -> np.ndarray:
     return np.concatenate([delta, data.reward[:, None]], 1) if with_reward else delta
 
 
-def train_dynamics(data: Transitions, config: DynamicsConfig, with_reward: bool, seed: int,
-                   device: torch.device, progress=None) -> tuple[DynamicsEnsemble, dict]:
+def train_dynamics(
+    data: Transitions, config: DynamicsConfig, with_reward: bool, seed: int, device: torch.device, progress=None
+) -> tuple[DynamicsEnsemble, dict]:
     """Train an ensemble on ``data``; returns it and its training report (holdout MSE, epochs, updates)."""
     generator = torch.Generator(device=device).manual_seed(seed)
     torch.manual_seed(seed)
@@ -133,7 +135,7 @@ def train_dynamics(data: Transitions, config: DynamicsConfig, with_reward: bool,
     action = torch.as_tensor(data.action, device=device)
     target = torch.as_tensor(_targets(data, with_reward), dtype=torch.float32, device=device)
     perm = torch.randperm(len(obs), generator=generator, device=device)
-    holdout, train = perm[: min(config.holdout, len(obs) // 5)], perm[min(config.holdout, len(obs) // 5):]
+    holdout, train = perm[: min(config.holdout, len(obs) // 5)], perm[min(config.holdout, len(obs) // 5) :]
     model = DynamicsEnsemble(obs.shape[1], action.shape[1], config, with_reward).to(device)
     inputs = torch.cat([obs[train], action[train]], -1)
     model.input_mean.copy_(inputs.mean(0))
@@ -142,10 +144,11 @@ def train_dynamics(data: Transitions, config: DynamicsConfig, with_reward: bool,
     best = torch.full((config.members,), float("inf"), device=device)
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
     stale, epoch, started = 0, 0, time.perf_counter()
-    for epoch in range(1, config.max_epochs + 1):
+    for _epoch in range(1, config.max_epochs + 1):
         for _ in range(config.updates_per_epoch):
-            idx = train[torch.randint(len(train), (config.members, config.batch_size), generator=generator,
-                                      device=device)]
+            idx = train[
+                torch.randint(len(train), (config.members, config.batch_size), generator=generator, device=device)
+            ]
             loss = model.loss(obs[idx], action[idx], target[idx])
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -164,9 +167,14 @@ def train_dynamics(data: Transitions, config: DynamicsConfig, with_reward: bool,
             break
     model.load_state_dict(best_state)
     model.elite_index.copy_(torch.argsort(best)[: config.elites])
-    report = {"holdout_mse": float(best[model.elite_index].mean()), "holdout_mse_members": best.tolist(),
-              "epochs": epoch, "updates": epoch * config.updates_per_epoch, "train_s": time.perf_counter() - started,
-              "early_stopped": stale >= config.patience}
+    report = {
+        "holdout_mse": float(best[model.elite_index].mean()),
+        "holdout_mse_members": best.tolist(),
+        "epochs": epoch,
+        "updates": epoch * config.updates_per_epoch,
+        "train_s": time.perf_counter() - started,
+        "early_stopped": stale >= config.patience,
+    }
     return model, report
 
 
@@ -202,14 +210,25 @@ def cache_dir() -> Path:
     return Path(root) / "dynamics"
 
 
-def cached_dynamics(data: Transitions, env_id: str, config: DynamicsConfig, with_reward: bool, seed: int,
-                    device: torch.device, use_cache: bool = True, logger=None) -> tuple[DynamicsEnsemble, dict]:
+def cached_dynamics(
+    data: Transitions,
+    env_id: str,
+    config: DynamicsConfig,
+    with_reward: bool,
+    seed: int,
+    device: torch.device,
+    use_cache: bool = True,
+    logger=None,
+) -> tuple[DynamicsEnsemble, dict]:
     """The trained ensemble for (data, seed, config), from the cache when there, trained and cached otherwise."""
     identity = dataclasses.asdict(config)
     if config.precision == "float32":
         del identity["precision"]  # float32 ensembles keep the keys they had before precision was a field
-    key = hashlib.sha256(json.dumps({"data": data_fingerprint(data), "config": identity,
-                                     "reward": with_reward, "seed": seed}, sort_keys=True).encode()).hexdigest()[:20]
+    key = hashlib.sha256(
+        json.dumps(
+            {"data": data_fingerprint(data), "config": identity, "reward": with_reward, "seed": seed}, sort_keys=True
+        ).encode()
+    ).hexdigest()[:20]
     path = cache_dir() / f"{env_id}-{key}.pt"
     if use_cache and path.exists():
         try:
@@ -232,8 +251,9 @@ def cached_dynamics(data: Transitions, env_id: str, config: DynamicsConfig, with
     return model, {**report, "cached": False}
 
 
-def rollout_error(model: DynamicsEnsemble, data: Transitions, env_id: str, horizon: int = 5, starts: int = 100,
-                  seed: int = 0) -> dict:
+def rollout_error(
+    model: DynamicsEnsemble, data: Transitions, env_id: str, horizon: int = 5, starts: int = 100, seed: int = 0
+) -> dict:
     """Mean squared error of ``horizon``-step open-loop model rollouts against the real simulator.
 
     Start states and action sequences come from the data (episodes with at

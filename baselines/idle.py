@@ -10,8 +10,9 @@ standardised states and actions; :meth:`Idle.generate` returns raw ones.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Literal
 
 import torch
 from torch import nn
@@ -47,8 +48,16 @@ class IdleConfig:
 class Idle(nn.Module):
     """The evaluation function E and the generator G for one discount."""
 
-    def __init__(self, obs_dim: int, act_dim: int, config: IdleConfig, obs_mean: torch.Tensor, obs_std: torch.Tensor,
-                 act_mean: torch.Tensor, act_std: torch.Tensor):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: IdleConfig,
+        obs_mean: torch.Tensor,
+        obs_std: torch.Tensor,
+        act_mean: torch.Tensor,
+        act_std: torch.Tensor,
+    ):
         super().__init__()
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
         self.evaluator = mlp(2 * obs_dim + act_dim, 1, config.hidden, config.layers)
@@ -101,8 +110,9 @@ class Idle(nn.Module):
         s_plus, a_plus = pair.split([self.obs_dim, self.act_dim], -1)
         return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
 
-    def update(self, batch: dict[str, torch.Tensor], policy: PolicySampler,
-               generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+    def update(
+        self, batch: dict[str, torch.Tensor], policy: PolicySampler, generator: torch.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
         """One update of E then G (Algorithm 1, steps 1 to 5).
 
         ``batch`` holds transitions ``s_t, s_t1, done``, future pairs ``s_plus, a_plus``,
@@ -152,13 +162,21 @@ def idle_batch(tensors: dict[str, torch.Tensor], batch_size: int, generator: tor
         return torch.randint(size, (batch_size,), generator=generator, device=generator.device)
 
     t, future, state, hat = draw(), draw(), draw(), draw()
-    return {"s_t": tensors["obs"][t], "s_t1": tensors["next_obs"][t], "done": tensors["done"][t],
-            "s_plus": tensors["obs"][future], "a_plus": tensors["action"][future], "s": tensors["obs"][state],
-            "s_hat": tensors["obs"][hat], "a_hat": tensors["action"][hat]}
+    return {
+        "s_t": tensors["obs"][t],
+        "s_t1": tensors["next_obs"][t],
+        "done": tensors["done"][t],
+        "s_plus": tensors["obs"][future],
+        "a_plus": tensors["action"][future],
+        "s": tensors["obs"][state],
+        "s_hat": tensors["obs"][hat],
+        "a_hat": tensors["action"][hat],
+    }
 
 
 def make_idle(data_tensors: dict[str, torch.Tensor], config: IdleConfig) -> Idle:
     """An Idle learner standardised on the data's states and actions."""
     obs, action = data_tensors["obs"], data_tensors["action"]
-    return Idle(obs.shape[1], action.shape[1], config, obs.mean(0), obs.std(0), action.mean(0),
-                action.std(0)).to(obs.device)
+    return Idle(obs.shape[1], action.shape[1], config, obs.mean(0), obs.std(0), action.mean(0), action.std(0)).to(
+        obs.device
+    )

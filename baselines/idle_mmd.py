@@ -20,16 +20,16 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from baselines.idle import IdleConfig, idle_batch, make_idle
-from offirl_bench.data import load_offline_data
 from offirl_bench.cli import add_threads_option, set_threads
+from offirl_bench.data import load_offline_data
 from offirl_bench.dataset_builder import suite_datasets_dir
 from offirl_bench.errors import UserError
 from offirl_bench.mujoco_state import set_state_from_obs
 from offirl_bench.nn import load_actor
 from offirl_bench.tasks import get_task
+from offirl_bench.threads import ProgressBar
 
 CSV_FIELDS = ["policy", "policy_return", "discount", "generator_loss", "updates", "mmd", "reference_mmd"]
 
@@ -39,13 +39,14 @@ def mmd_squared(x: np.ndarray, y: np.ndarray) -> float:
     d = x.shape[1]
 
     def kernel(a, b):
-        sq = (a ** 2).sum(1)[:, None] + (b ** 2).sum(1)[None, :] - 2 * a @ b.T
+        sq = (a**2).sum(1)[:, None] + (b**2).sum(1)[None, :] - 2 * a @ b.T
         return np.exp(-np.maximum(sq, 0) / d)
 
     kxx, kyy, kxy = kernel(x, x), kernel(y, y), kernel(x, y)
     n, m = len(x), len(y)
-    return float((kxx.sum() - np.trace(kxx)) / (n * (n - 1)) + (kyy.sum() - np.trace(kyy)) / (m * (m - 1))
-                 - 2 * kxy.mean())
+    return float(
+        (kxx.sum() - np.trace(kxx)) / (n * (n - 1)) + (kyy.sum() - np.trace(kyy)) / (m * (m - 1)) - 2 * kxy.mean()
+    )
 
 
 def real_future_pairs(env_id: str, actor, starts: np.ndarray, discount: float, seed: int) -> np.ndarray:
@@ -74,13 +75,26 @@ def _sample(actor, obs: np.ndarray) -> np.ndarray:
         return actor.sample(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0][0].numpy()
 
 
-def run_experiment(task_id: str, policies: list[dict], discounts: list[float], generator_losses: list[str],
-                   updates: int, eval_every: int, starts: int, seed: int, out_dir: Path) -> Path:
+def run_experiment(
+    task_id: str,
+    policies: list[dict],
+    discounts: list[float],
+    generator_losses: list[str],
+    updates: int,
+    eval_every: int,
+    starts: int,
+    seed: int,
+    out_dir: Path,
+) -> Path:
     """Train Idle for every (policy, discount, generator loss), writing ``<task>.csv`` and ``<task>.png``."""
     task = get_task(task_id)
     data = load_offline_data(task).all()
-    real = {"obs": torch.as_tensor(data.obs), "action": torch.as_tensor(data.action),
-            "next_obs": torch.as_tensor(data.next_obs), "done": torch.as_tensor(data.terminated, dtype=torch.float32)}
+    real = {
+        "obs": torch.as_tensor(data.obs),
+        "action": torch.as_tensor(data.action),
+        "next_obs": torch.as_tensor(data.next_obs),
+        "done": torch.as_tensor(data.terminated, dtype=torch.float32),
+    }
     scale = np.concatenate([data.obs.std(0), data.action.std(0)]) + 1e-6
     rng = np.random.default_rng(seed)
     start_states = data.obs[rng.choice(len(data.obs), starts, replace=False)]
@@ -92,8 +106,20 @@ def run_experiment(task_id: str, policies: list[dict], discounts: list[float], g
             second = real_future_pairs(task.env_id, actor, start_states, discount, seed + 1) / scale
             reference = mmd_squared(truth, second)
             for loss in generator_losses:
-                rows += _train_and_measure(real, actor, policy, discount, loss, truth, reference, start_states,
-                                           scale, updates, eval_every, seed)
+                rows += _train_and_measure(
+                    real,
+                    actor,
+                    policy,
+                    discount,
+                    loss,
+                    truth,
+                    reference,
+                    start_states,
+                    scale,
+                    updates,
+                    eval_every,
+                    seed,
+                )
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"{task_id}.csv"
     with csv_path.open("w", newline="") as f:
@@ -104,8 +130,9 @@ def run_experiment(task_id: str, policies: list[dict], discounts: list[float], g
     return csv_path
 
 
-def _train_and_measure(real, actor, policy, discount, loss, truth, reference, start_states, scale, updates,
-                       eval_every, seed) -> list[dict]:
+def _train_and_measure(
+    real, actor, policy, discount, loss, truth, reference, start_states, scale, updates, eval_every, seed
+) -> list[dict]:
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     idle = make_idle(real, IdleConfig(discount=discount, generator_loss=loss))
@@ -116,14 +143,22 @@ def _train_and_measure(real, actor, policy, discount, loss, truth, reference, st
 
     starts_t = torch.as_tensor(start_states)
     rows = []
-    bar = tqdm(total=updates, desc=f"Idle {policy['name']} g={discount} {loss}", mininterval=5)
+    bar = ProgressBar(total=updates, desc=f"Idle {policy['name']} g={discount} {loss}", mininterval=5)
     for step in range(updates + 1):
         if step % eval_every == 0:
             s_plus, a_plus = idle.generate(starts_t, generator)
             generated = torch.cat([s_plus, a_plus], -1).numpy() / scale
-            rows.append({"policy": policy["name"], "policy_return": policy["return"], "discount": discount,
-                         "generator_loss": loss, "updates": step, "mmd": mmd_squared(generated, truth),
-                         "reference_mmd": reference})
+            rows.append(
+                {
+                    "policy": policy["name"],
+                    "policy_return": policy["return"],
+                    "discount": discount,
+                    "generator_loss": loss,
+                    "updates": step,
+                    "mmd": mmd_squared(generated, truth),
+                    "reference_mmd": reference,
+                }
+            )
         if step < updates:
             idle.update(idle_batch(real, 256, generator), policy_sample, generator)
             bar.update(1)
@@ -134,6 +169,7 @@ def _train_and_measure(real, actor, policy, discount, loss, truth, reference, st
 def plot(rows: list[dict], path: Path, task_id: str) -> None:
     """MMD against Idle updates, one panel per (discount, generator loss), reference levels dashed."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -141,11 +177,16 @@ def plot(rows: list[dict], path: Path, task_id: str) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
     for ax, (discount, loss) in zip(axes[0], panels):
         for k, name in enumerate(sorted({r["policy"] for r in rows})):
-            series = [r for r in rows if r["policy"] == name and r["discount"] == discount
-                      and r["generator_loss"] == loss]
+            series = [
+                r for r in rows if r["policy"] == name and r["discount"] == discount and r["generator_loss"] == loss
+            ]
             colour = f"C{k}"
-            ax.plot([r["updates"] for r in series], [r["mmd"] for r in series], color=colour,
-                    label=f"{name} (return {series[0]['policy_return']:.0f})")
+            ax.plot(
+                [r["updates"] for r in series],
+                [r["mmd"] for r in series],
+                color=colour,
+                label=f"{name} (return {series[0]['policy_return']:.0f})",
+            )
             ax.axhline(series[0]["reference_mmd"], color=colour, ls="--", lw=0.8)
         ax.set(title=f"g = {discount}, G: {loss}", xlabel="Idle updates", ylabel="MMD² (generated vs real)")
         ax.set_yscale("symlog", linthresh=1e-3)
@@ -170,8 +211,9 @@ def register(commands) -> None:
     p = commands.add_parser("idle-mmd", help="the paper's Idle experiment: MMD of generated vs real future pairs")
     p.add_argument("--task", default="hopper-mixed")
     p.add_argument("--discount", type=float, nargs="+", default=[0.9, 0.99])
-    p.add_argument("--generator-loss", nargs="+", default=["adversarial", "weighted_mle"],
-                   choices=["adversarial", "weighted_mle"])
+    p.add_argument(
+        "--generator-loss", nargs="+", default=["adversarial", "weighted_mle"], choices=["adversarial", "weighted_mle"]
+    )
     p.add_argument("--updates", type=int, default=10_000)
     p.add_argument("--eval-every", type=int, default=1_000)
     p.add_argument("--starts", type=int, default=300, help="start states (and real samples) per MMD estimate")
@@ -184,6 +226,15 @@ def register(commands) -> None:
 def _cmd(args) -> None:
     set_threads(args)
     policies = idle_policies(get_task(args.task).id.split("-")[0])
-    path = run_experiment(args.task, policies, args.discount, args.generator_loss, args.updates, args.eval_every,
-                          args.starts, args.seed, args.out)
+    path = run_experiment(
+        args.task,
+        policies,
+        args.discount,
+        args.generator_loss,
+        args.updates,
+        args.eval_every,
+        args.starts,
+        args.seed,
+        args.out,
+    )
     print(f"wrote {path} and {path.with_suffix('.png')}")

@@ -10,6 +10,7 @@ from torch.nn import functional as F
 
 from baselines.combo import ComboConfig
 from baselines.cost import LearnedCostAgent, LearnedCostConfig
+from offirl_bench.config import FRACTION
 
 COST_SMOKE = {"cost_updates": 20, "cost_batch_size": 32, "cost_hidden": 8}
 
@@ -30,6 +31,7 @@ class ORILConfig(LearnedCostConfig):
         "standard": {**ComboConfig.BUDGETS["standard"]},
         "paper": {**ComboConfig.BUDGETS["paper"], "cost_updates": 100_000},
     }
+    BOUNDS: ClassVar[dict] = {"phi": FRACTION}
 
 
 class ORIL(LearnedCostAgent):
@@ -42,9 +44,9 @@ class ORIL(LearnedCostAgent):
         phi = self.config.phi
         z_expert = self.cost_net.logits(expert["obs"], expert["action"])
         z_explore = self.cost_net.logits(exploratory["obs"], exploratory["action"])
-        expert_positive = F.softplus(z_expert).mean()          # -log R on expert data
-        expert_negative = F.softplus(-z_expert).mean()         # -log(1 - R) on expert data
-        unlabelled_negative = F.softplus(-z_explore).mean()    # -log(1 - R) on exploratory data
+        expert_positive = F.softplus(z_expert).mean()  # -log R on expert data
+        expert_negative = F.softplus(-z_expert).mean()  # -log(1 - R) on expert data
+        unlabelled_negative = F.softplus(-z_explore).mean()  # -log(1 - R) on exploratory data
         negative_risk = unlabelled_negative - phi * expert_negative
         if self.config.non_negative:
             negative_risk = torch.clamp(negative_risk, min=0.0)

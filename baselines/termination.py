@@ -13,7 +13,7 @@ the health checks read directly off it:
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
@@ -40,7 +40,10 @@ def never_terminated(next_obs: torch.Tensor) -> torch.Tensor:
 
 
 TERMINATION_FNS: dict[str, TerminationFn] = {
-    "Hopper": hopper_terminated, "Ant": ant_terminated, "HalfCheetah": never_terminated}
+    "Hopper": hopper_terminated,
+    "Ant": ant_terminated,
+    "HalfCheetah": never_terminated,
+}
 
 
 def termination_fn(env_id: str) -> TerminationFn:

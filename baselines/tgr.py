@@ -11,6 +11,7 @@ from torch.nn import functional as F
 from baselines.combo import ComboConfig
 from baselines.cost import LearnedCostAgent, LearnedCostConfig
 from baselines.oril import COST_SMOKE
+from offirl_bench.config import NON_NEGATIVE
 
 
 @dataclass
@@ -25,6 +26,7 @@ class TGRConfig(LearnedCostConfig):
         "standard": {**ComboConfig.BUDGETS["standard"]},
         "paper": {**ComboConfig.BUDGETS["paper"], "cost_updates": 100_000},
     }
+    BOUNDS: ClassVar[dict] = {"t0": NON_NEGATIVE}
 
 
 class TGR(LearnedCostAgent):
@@ -33,9 +35,11 @@ class TGR(LearnedCostAgent):
     Config = TGRConfig
 
     def cost_loss(self, expert: dict, exploratory: dict) -> torch.Tensor:
-        """Binary cross-entropy: label 1 for exploratory and early expert transitions, 0 for expert ones at ``t >= t0``."""
+        """Binary cross-entropy: label 1 for exploratory and early expert transitions, 0 for expert ones at
+        ``t >= t0``."""
         z_expert = self.cost_net.logits(expert["obs"], expert["action"])
         z_explore = self.cost_net.logits(exploratory["obs"], exploratory["action"])
         expert_labels = (expert["timestep"] < self.config.t0).float()
-        return (F.binary_cross_entropy_with_logits(z_explore, torch.ones_like(z_explore))
-                + F.binary_cross_entropy_with_logits(z_expert, expert_labels))
+        return F.binary_cross_entropy_with_logits(
+            z_explore, torch.ones_like(z_explore)
+        ) + F.binary_cross_entropy_with_logits(z_expert, expert_labels)

@@ -57,7 +57,7 @@ class LinearAgent:
             np.savez(f, weights=self.weights, low=self.low, high=self.high, ridge=self.config.ridge)
 
     @classmethod
-    def load(cls, path: Path, device: str = "cpu") -> "LinearAgent":
+    def load(cls, path: Path, device: str = "cpu") -> LinearAgent:
         """Read what :meth:`save` wrote."""
         blob = np.load(path)
         agent = cls(LinearConfig(ridge=float(blob["ridge"])))

@@ -1,11 +1,15 @@
 """The Agent interface and how an agent name is resolved to a class.
 
-An agent is one class with a ``Config`` dataclass (see :mod:`offirl_bench.config`):
+The smallest agent is a class with ``fit(data, *, logger)`` and ``act(obs)``. Everything else is optional,
+and what an agent leaves out it loses (the runner says so once): without ``Config`` it has no config fields to
+``--set`` (the budgets all mean the same); without ``BUDGETS`` every budget runs its defaults; without
+``save``/``load`` a run keeps no weights (``--resume`` still works if ``fit`` checkpoints with the logger). A
+complete agent:
 
 .. code-block:: python
 
     class MyAgent:
-        Config = MyConfig                 # a dataclass with BUDGETS
+        Config = MyConfig                 # a dataclass, optionally with BUDGETS and BOUNDS
         uses_true_reward = False          # True only for upper bounds such as COMBO
         def __init__(self, config, *, seed, device): ...
         def fit(self, data, *, logger): ...
@@ -21,6 +25,7 @@ through the ``offirl_bench.agents`` entry points, then as ``module:Class`` or
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import importlib
 import importlib.util
@@ -37,25 +42,18 @@ if TYPE_CHECKING:
     from offirl_bench.data import OfflineData
     from offirl_bench.logger import Logger
 
-REQUIRED_METHODS = ("fit", "act", "save", "load")
+REQUIRED_METHODS = ("fit", "act")
 
 
 @runtime_checkable
 class Agent(Protocol):
     """What the suite asks of every agent."""
 
-    def fit(self, data: "OfflineData", *, logger: "Logger") -> None:
+    def fit(self, data: OfflineData, *, logger: Logger) -> None:
         """Train offline on ``data``, reporting through ``logger`` and checkpointing with it."""
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions for a batch of observations."""
-
-    def save(self, path: Path) -> None:
-        """Write the trained agent to ``path``."""
-
-    @classmethod
-    def load(cls, path: Path, device: str = "cpu") -> "Agent":
-        """Read an agent written by :meth:`save`."""
 
 
 def registered_agents() -> dict[str, object]:
@@ -101,9 +99,14 @@ def _import_file(path: Path):
     sys.modules[name] = module
     try:
         spec.loader.exec_module(module)
-    except Exception as exc:  # noqa: BLE001 - the user's file failed to import, for whatever reason
+    except Exception as exc:
         raise UserError(f"cannot import agent file {path}: {type(exc).__name__}: {exc}") from exc
     return module
+
+
+@dataclasses.dataclass
+class NoConfig:
+    """The config of an agent that declares none: no fields."""
 
 
 def check_agent_class(cls, spec: str) -> None:
@@ -111,9 +114,32 @@ def check_agent_class(cls, spec: str) -> None:
     if not isinstance(cls, type):
         raise UserError(f"{spec} is not a class")
     missing = [m for m in REQUIRED_METHODS if not callable(getattr(cls, m, None))]
-    if missing or not hasattr(cls, "Config"):
-        what = ", ".join(missing + ([] if hasattr(cls, "Config") else ["Config"]))
-        raise UserError(f"{spec} is not an agent: it lacks {what}")
+    if missing:
+        raise UserError(f"{spec} is not an agent: it lacks {', '.join(missing)}")
+
+
+def config_class(cls: type) -> type:
+    """The agent's ``Config`` dataclass, or :class:`NoConfig` when it declares none."""
+    return getattr(cls, "Config", NoConfig)
+
+
+def what_it_lacks(cls: type) -> list[str]:
+    """What an agent class leaves out of the complete interface, each with what that costs."""
+    lacks = []
+    if not hasattr(cls, "Config"):
+        lacks.append("no Config (nothing to --set)")
+    elif not hasattr(cls.Config, "BUDGETS"):
+        lacks.append("no BUDGETS (every budget runs the defaults)")
+    if not (callable(getattr(cls, "save", None)) and callable(getattr(cls, "load", None))):
+        lacks.append("no save/load (the run keeps no weights)")
+    return lacks
+
+
+def make_agent(cls: type, config, seed: int, device: str):
+    """An instance of ``cls``: ``cls(config, seed=, device=)``, or ``cls()`` for a class without a constructor."""
+    if cls.__init__ is object.__init__:
+        return cls()
+    return cls(config, seed=seed, device=device)
 
 
 def uses_true_reward(cls: type) -> bool:

@@ -20,12 +20,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import save_actor
 from offirl_bench.sac import SAC, SACConfig
+from offirl_bench.threads import ProgressBar
 
 CURVE_FIELDS = ["step", "episodes", "eval_return", "eval_std", "wall_s", "steps_per_s", "actor"]
 
@@ -57,16 +57,25 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int, device: torch.device):
         self.capacity, self.size, self.device = capacity, 0, device
-        self.data = {"obs": torch.zeros(capacity, obs_dim), "action": torch.zeros(capacity, act_dim),
-                     "reward": torch.zeros(capacity), "next_obs": torch.zeros(capacity, obs_dim),
-                     "done": torch.zeros(capacity)}
+        self.data = {
+            "obs": torch.zeros(capacity, obs_dim),
+            "action": torch.zeros(capacity, act_dim),
+            "reward": torch.zeros(capacity),
+            "next_obs": torch.zeros(capacity, obs_dim),
+            "done": torch.zeros(capacity),
+        }
         self.data = {k: v.to(device) for k, v in self.data.items()}
 
     def add(self, obs, action, reward, next_obs, done) -> None:
         """Append one transition (the oldest is overwritten once full)."""
         i = self.size % self.capacity
-        for key, value in (("obs", obs), ("action", action), ("reward", reward), ("next_obs", next_obs),
-                           ("done", done)):
+        for key, value in (
+            ("obs", obs),
+            ("action", action),
+            ("reward", reward),
+            ("next_obs", next_obs),
+            ("done", done),
+        ):
             self.data[key][i] = torch.as_tensor(value, dtype=torch.float32)
         self.size += 1
 
@@ -88,9 +97,15 @@ class ReplayBuffer:
             self.data[k][:n] = state[k].to(self.device)
 
 
-def train_policy(env_id: str, workdir: Path, config: PolicyTrainingConfig, resume: bool = False,
-                 device: torch.device = torch.device("cpu")) -> Path:
+def train_policy(
+    env_id: str,
+    workdir: Path,
+    config: PolicyTrainingConfig,
+    resume: bool = False,
+    device: torch.device | None = None,
+) -> Path:
     """Train SAC on ``env_id``, writing ``curve.csv``, ``actors/`` and ``state.pt`` under ``workdir``."""
+    device = device or torch.device("cpu")
     workdir.mkdir(parents=True, exist_ok=True)
     state_path = workdir / "state.pt"
     if not resume and state_path.exists():
@@ -98,8 +113,9 @@ def train_policy(env_id: str, workdir: Path, config: PolicyTrainingConfig, resum
     env = gym.make(env_id)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     torch.manual_seed(config.seed)
-    sac = SAC(obs_dim, act_dim, config.sac, torch.as_tensor(env.action_space.low),
-              torch.as_tensor(env.action_space.high)).to(device)
+    sac = SAC(
+        obs_dim, act_dim, config.sac, torch.as_tensor(env.action_space.low), torch.as_tensor(env.action_space.high)
+    ).to(device)
     buffer = ReplayBuffer(config.total_steps, obs_dim, act_dim, device)
     generator = torch.Generator(device=device).manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -113,8 +129,14 @@ def train_policy(env_id: str, workdir: Path, config: PolicyTrainingConfig, resum
 
 def _train_loop(env, env_id, sac, buffer, generator, rng, progress, config, workdir) -> None:
     obs, _ = env.reset(seed=config.seed + progress["episodes"])
-    bar = tqdm(total=config.total_steps, initial=progress["step"], desc=f"SAC {env_id}", unit="step",
-               mininterval=1.0 if sys.stderr.isatty() else 60.0, dynamic_ncols=True)
+    bar = ProgressBar(
+        total=config.total_steps,
+        initial=progress["step"],
+        desc=f"SAC {env_id}",
+        unit="step",
+        mininterval=1.0 if sys.stderr.isatty() else 60.0,
+        dynamic_ncols=True,
+    )
     start, start_step = time.perf_counter(), progress["step"]
     while progress["step"] < config.total_steps:
         action = _behaviour_action(env, sac, obs, progress["step"] < config.start_steps, rng)
@@ -153,13 +175,21 @@ def _evaluate_and_checkpoint(env_id, sac, buffer, generator, progress, config, w
         with torch.no_grad():
             return actor.deterministic(torch.as_tensor(obs, device=device)).cpu().numpy()
 
-    result = evaluate(act, env_id, {}, EvalProtocol(episodes=config.eval_episodes, first_seed=10_000 + progress["step"]))
+    result = evaluate(
+        act, env_id, {}, EvalProtocol(episodes=config.eval_episodes, first_seed=10_000 + progress["step"])
+    )
     (workdir / "actors").mkdir(exist_ok=True)
     actor_path = workdir / "actors" / f"actor-{progress['step']:07d}.pt"
     save_actor(actor, actor_path, step=progress["step"], eval_return=result["mean_return"])
-    row = {"step": progress["step"], "episodes": progress["episodes"], "eval_return": result["mean_return"],
-           "eval_std": result["std_return"], "wall_s": time.time(), "steps_per_s": rate,
-           "actor": actor_path.name}
+    row = {
+        "step": progress["step"],
+        "episodes": progress["episodes"],
+        "eval_return": result["mean_return"],
+        "eval_std": result["std_return"],
+        "wall_s": time.time(),
+        "steps_per_s": rate,
+        "actor": actor_path.name,
+    }
     _append_curve(workdir / "curve.csv", row)
     _save_state(workdir / "state.pt", sac, buffer, generator, progress, config)
     return row
@@ -175,9 +205,15 @@ def _append_curve(path: Path, row: dict) -> None:
 
 
 def _save_state(path: Path, sac, buffer, generator, progress, config) -> None:
-    state = {"sac": sac.state_dict(), "optim": sac.optimiser_state(), "buffer": buffer.state(),
-             "generator": generator.get_state(), "torch_rng": torch.get_rng_state(), "progress": dict(progress),
-             "config": asdict(config)}
+    state = {
+        "sac": sac.state_dict(),
+        "optim": sac.optimiser_state(),
+        "buffer": buffer.state(),
+        "generator": generator.get_state(),
+        "torch_rng": torch.get_rng_state(),
+        "progress": dict(progress),
+        "config": asdict(config),
+    }
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
     os.replace(tmp, path)
@@ -186,7 +222,7 @@ def _save_state(path: Path, sac, buffer, generator, progress, config) -> None:
 def _load_state(path: Path, sac, buffer, generator) -> dict:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error for the user
+    except Exception as exc:
         raise UserError(f"cannot read training checkpoint {path}: {exc}") from exc
     sac.load_state_dict(state["sac"])
     sac.load_optimiser_state(state["optim"])
@@ -225,10 +261,15 @@ def pick_policies(env: str, env_id: str, workdir: Path, datasets_dir: Path, seed
     shutil.copyfile(workdir / "curve.csv", target / "curve.csv")
     plot_curve(rows, expert, medium, env_id, target / "curve.png")
     _copy_idle_policies(rows, expert, workdir, target / "idle")
-    recipe = {"env": env, "env_id": env_id, "datasets": {
-        "expert": {"policy": f"policies/{env}/expert.pt", "episodes": 200, "seed": 100_000},
-        "medium": {"policy": f"policies/{env}/medium.pt", "steps": 1_000_000, "seed": 200_000},
-        "random": {"policy": "random", "steps": 1_000_000, "seed": 300_000}}}
+    recipe = {
+        "env": env,
+        "env_id": env_id,
+        "datasets": {
+            "expert": {"policy": f"policies/{env}/expert.pt", "episodes": 200, "seed": 100_000},
+            "medium": {"policy": f"policies/{env}/medium.pt", "steps": 1_000_000, "seed": 200_000},
+            "random": {"policy": "random", "steps": 1_000_000, "seed": 300_000},
+        },
+    }
     (datasets_dir / "recipes").mkdir(exist_ok=True)
     (datasets_dir / "recipes" / f"{env}.json").write_text(json.dumps(recipe, indent=2) + "\n")
     return {"expert": expert, "medium": medium}
@@ -254,14 +295,20 @@ def _copy_idle_policies(rows: list[dict], expert: dict, workdir: Path, target: P
 def plot_curve(rows: list[dict], expert: dict, medium: dict, env_id: str, path: Path) -> None:
     """The training curve with the expert and medium picks marked."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot([r["step"] for r in rows], [r["eval_return"] for r in rows], color="0.3", lw=1.2)
     for row, name, colour in ((expert, "expert", "tab:green"), (medium, "medium", "tab:orange")):
-        ax.scatter([row["step"]], [row["eval_return"]], color=colour, zorder=3,
-                   label=f"{name}: step {row['step']:,}, return {row['eval_return']:.0f}")
+        ax.scatter(
+            [row["step"]],
+            [row["eval_return"]],
+            color=colour,
+            zorder=3,
+            label=f"{name}: step {row['step']:,}, return {row['eval_return']:.0f}",
+        )
     ax.set(xlabel="environment steps", ylabel="evaluation return (10 episodes)", title=f"SAC on {env_id}")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()

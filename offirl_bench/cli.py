@@ -30,21 +30,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"offirl-bench: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("offirl-bench: interrupted; checkpoints and finished run records are kept "
-              "(continue with --resume)", file=sys.stderr)
+        print(
+            "offirl-bench: interrupted; checkpoints and finished run records are kept (continue with --resume)",
+            file=sys.stderr,
+        )
         return 130
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
-    parser = argparse.ArgumentParser(prog="offirl-bench",
-                                     description="A benchmark suite for offline inverse reinforcement learning.")
+    parser = argparse.ArgumentParser(
+        prog="offirl-bench", description="A benchmark suite for offline inverse reinforcement learning."
+    )
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("tasks", help="list the registered tasks").set_defaults(func=cmd_tasks)
     agents = commands.add_parser("agents", help="list the registered agents")
     agents.add_argument("--show", metavar="AGENT", help="print one agent's config fields and budgets")
     agents.set_defaults(func=cmd_agents)
     _add_eval(commands)
+    _add_sweep(commands)
     _add_leaderboard(commands)
     _add_datasets(commands)
     for entry in entry_points(group="offirl_bench.commands"):
@@ -58,20 +62,59 @@ def _add_eval(commands) -> None:
     p.add_argument("--task", required=True)
     p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (one run record each)")
     p.add_argument("--budget", default="standard", help="smoke, standard or paper")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one config field (repeatable)")
-    p.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR,
-                   help=f"results folder (default {DEFAULT_RESULTS_DIR}; the published runs use "
-                        f"{LEADERBOARD_RESULTS_DIR})")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override config fields (--set a=1 b=2, or repeated)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_RESULTS_DIR,
+        help=f"results folder (default {DEFAULT_RESULTS_DIR}; the published runs use {LEADERBOARD_RESULTS_DIR})",
+    )
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--resume", action="store_true", help="continue a killed run from its last checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run record")
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")
     p.add_argument("--no-cache", action="store_true", help="retrain cached artefacts (the dynamics ensemble)")
-    p.add_argument("--eval-every", type=int, metavar="UPDATES",
-                   help="learner updates between learning-curve points (default: the config's eval_every; 0: none)")
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        metavar="UPDATES",
+        help="learner updates between learning-curve points (default: the config's eval_every; 0: none)",
+    )
     add_threads_option(p)
     p.set_defaults(func=cmd_eval)
+
+
+def _add_sweep(commands) -> None:
+    p = commands.add_parser("sweep", help="run a grid of evals as processes, locally or on a Ray cluster")
+    p.add_argument("--grid", type=Path, help="a grid file (TOML), e.g. leaderboard/grid.toml, instead of --agents/...")
+    p.add_argument("--agents", nargs="+", metavar="AGENT")
+    p.add_argument("--tasks", nargs="+", metavar="TASK")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="SEED")
+    p.add_argument("--budget", default="standard")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config overrides for every run of the grid",
+    )
+    p.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR)
+    p.add_argument("--workers", type=int, default=1, help="runs at a time (default 1)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (and Ray CPUs) per run (default 1)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--address", help="Ray cluster address (default: a running local cluster, else a new one)")
+    p.add_argument("--dry-run", action="store_true", help="list the runs and whether each has a record; run nothing")
+    p.set_defaults(func=cmd_sweep)
 
 
 def _add_leaderboard(commands) -> None:
@@ -86,25 +129,30 @@ def _add_datasets(commands) -> None:
     sub = p.add_subparsers(dest="datasets_command", required=True)
     build = sub.add_parser("build", help="build datasets from the recipes in datasets/")
     build.add_argument("--env", default="all", choices=["all", *ENVIRONMENTS])
-    build.add_argument("--kind", action="append", choices=["expert", "medium", "random"],
-                       help="only these kinds (repeatable)")
+    build.add_argument(
+        "--kind", action="append", choices=["expert", "medium", "random"], help="only these kinds (repeatable)"
+    )
     build.add_argument("--steps", type=int, help="build smaller copies of at most this many transitions")
     build.add_argument("--force", action="store_true", help="rebuild datasets that already exist")
-    build.add_argument("--threads", type=int, default=1,
-                       help="torch threads for the batched policy calls (default 1: the calls are small)")
+    add_threads_option(build, default="1")
     build.set_defaults(func=cmd_datasets_build)
     sub.add_parser("list", help="list the suite's datasets and whether they are built").set_defaults(
-        func=cmd_datasets_list)
+        func=cmd_datasets_list
+    )
     sub.add_parser("verify", help="check built datasets against datasets/manifest.json").set_defaults(
-        func=cmd_datasets_verify)
+        func=cmd_datasets_verify
+    )
     train = sub.add_parser("train-policy", help="train a behaviour policy with online SAC")
     train.add_argument("--env", required=True, choices=list(ENVIRONMENTS))
     train.add_argument("--total-steps", type=int, default=1_000_000)
     train.add_argument("--start-steps", type=int, default=10_000, help="uniform-random steps before learning")
     train.add_argument("--eval-every", type=int, default=10_000, help="steps between evaluations and snapshots")
     train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--stop-at-return", type=float,
-                       help="stop at the first evaluation whose mean return reaches this (resumable later)")
+    train.add_argument(
+        "--stop-at-return",
+        type=float,
+        help="stop at the first evaluation whose mean return reaches this (resumable later)",
+    )
     train.add_argument("--workdir", type=Path, help=f"default {POLICY_WORKDIR}/<env>")
     train.add_argument("--resume", action="store_true")
     train.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
@@ -116,18 +164,21 @@ def _add_datasets(commands) -> None:
     pick.set_defaults(func=cmd_pick_policies)
 
 
-def add_threads_option(parser) -> None:
+def add_threads_option(parser, default: str = "auto") -> None:
     """The ``--threads`` option, for commands that run torch."""
-    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; use 1 when other jobs "
-                                                     "share the cores, small networks slow down badly otherwise)")
+    parser.add_argument(
+        "--threads",
+        default=default,
+        help=f"torch CPU threads: a number, or auto (the cores other processes leave free, "
+        f"looked at again every few seconds; see offirl_bench.threads) (default {default})",
+    )
 
 
 def set_threads(args) -> None:
-    """Apply ``--threads`` if it was given."""
-    if getattr(args, "threads", None):
-        import torch
+    """Apply ``--threads``."""
+    from offirl_bench.threads import parse_threads, use_threads
 
-        torch.set_num_threads(args.threads)
+    use_threads(parse_threads(args.threads))
 
 
 def cmd_tasks(args) -> None:
@@ -152,13 +203,14 @@ def cmd_agents(args) -> None:
 
 
 def _show_agent(cls) -> None:
+    from offirl_bench.agents import config_class
     from offirl_bench.config import budgets_of, field_docs
 
-    docs = field_docs(cls.Config)
-    for f in dataclasses.fields(cls.Config):
+    docs = field_docs(config_class(cls))
+    for f in dataclasses.fields(config_class(cls)):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         print(f"{f.name} = {default!r}\n    {docs.get(f.name, '')}")
-    for budget, values in budgets_of(cls.Config).items():
+    for budget, values in budgets_of(config_class(cls)).items():
         print(f"budget {budget}: {values or '(the defaults)'}")
 
 
@@ -166,17 +218,52 @@ def cmd_eval(args) -> None:
     """Run one record per seed and print each summary."""
     from offirl_bench.runner import RunRequest, run
 
+    if any(seed < 0 for seed in args.seed):
+        raise UserError(f"--seed takes whole numbers >= 0, got {' '.join(map(str, args.seed))}")
     set_threads(args)
     for seed in args.seed:
-        request = RunRequest(agent=args.agent, task=args.task, seed=seed, budget=args.budget,
-                             overrides=args.overrides, out_dir=args.out, device=args.device, resume=args.resume,
-                             overwrite=args.overwrite, tensorboard=args.tensorboard, use_cache=not args.no_cache,
-                             eval_every=args.eval_every)
+        request = RunRequest(
+            agent=args.agent,
+            task=args.task,
+            seed=seed,
+            budget=args.budget,
+            overrides=args.overrides,
+            out_dir=args.out,
+            device=args.device,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            tensorboard=args.tensorboard,
+            use_cache=not args.no_cache,
+            eval_every=args.eval_every,
+        )
         path, record = run(request)
         final = record["final"]
-        print(f"{record['task']}  {record['label']}  seed {seed}: normalised score {final['normalized_score']:.1f} "
-              f"(return {final['mean_return']:.1f} ± {final['std_return']:.1f} over {len(final['returns'])} episodes)"
-              f"  -> {path}")
+        print(
+            f"{record['task']}  {record['label']}  seed {seed}: normalised score {final['normalized_score']:.1f} "
+            f"(return {final['mean_return']:.1f} ± {final['std_return']:.1f} over {len(final['returns'])} episodes)"
+            f"  -> {path}"
+        )
+
+
+def cmd_sweep(args) -> int:
+    """Expand the grid and run what is missing; 1 if any run failed, 130 if interrupted."""
+    from offirl_bench.sweep import expand_grid, read_grid, record_of, run_sweep
+
+    if args.grid:
+        runs = read_grid(args.grid)
+    elif args.agents and args.tasks:
+        runs = expand_grid(args.agents, args.tasks, args.seeds, args.budget, tuple(args.overrides))
+    else:
+        raise UserError("sweep needs --grid FILE, or --agents and --tasks")
+    if args.dry_run:
+        for run in runs:
+            record = record_of(run, args.out)
+            print(f"{'done' if record.exists() else 'to run':<7} {run.describe():<48} {record}")
+        print(f"{len(runs)} runs")
+        return 0
+    report = run_sweep(runs, args.out, args.workers, args.backend, args.address, args.threads)
+    print(report.table())
+    return 130 if report.interrupted else (1 if report.failed else 0)
 
 
 def cmd_leaderboard(args) -> None:
@@ -206,10 +293,12 @@ def cmd_datasets_build(args) -> None:
             print(f"{env}: every dataset is already built (--force rebuilds)")
             continue
         for dataset_id, entry in build_env_datasets(env, steps=args.steps, kinds=kinds).items():
-            print(f"{dataset_id}: {entry['episodes']} episodes, {entry['steps']} steps, "
-                  f"mean return {entry['mean_return']:.1f}, sha256 {entry['sha256'][:12]}, "
-                  f"{entry['throughput']['collect_steps_per_s']:.0f} steps/s collected, "
-                  f"{entry['throughput']['build_steps_per_s']:.0f} steps/s built")
+            print(
+                f"{dataset_id}: {entry['episodes']} episodes, {entry['steps']} steps, "
+                f"mean return {entry['mean_return']:.1f}, sha256 {entry['sha256'][:12]}, "
+                f"{entry['throughput']['collect_steps_per_s']:.0f} steps/s collected, "
+                f"{entry['throughput']['build_steps_per_s']:.0f} steps/s built"
+            )
 
 
 def cmd_datasets_list(args) -> None:
@@ -254,8 +343,13 @@ def cmd_train_policy(args) -> None:
 
     set_threads(args)
     workdir = args.workdir or POLICY_WORKDIR / args.env
-    config = PolicyTrainingConfig(total_steps=args.total_steps, start_steps=args.start_steps,
-                                  eval_every=args.eval_every, seed=args.seed, stop_at_return=args.stop_at_return)
+    config = PolicyTrainingConfig(
+        total_steps=args.total_steps,
+        start_steps=args.start_steps,
+        eval_every=args.eval_every,
+        seed=args.seed,
+        stop_at_return=args.stop_at_return,
+    )
     train_policy(ENVIRONMENTS[args.env], workdir, config, resume=args.resume, device=resolve_device(args.device))
     print(f"training run in {workdir}")
 
@@ -265,8 +359,9 @@ def cmd_pick_policies(args) -> None:
     from offirl_bench.behaviour import pick_policies
     from offirl_bench.dataset_builder import suite_datasets_dir
 
-    picks = pick_policies(args.env, ENVIRONMENTS[args.env], args.workdir or POLICY_WORKDIR / args.env,
-                          suite_datasets_dir())
+    picks = pick_policies(
+        args.env, ENVIRONMENTS[args.env], args.workdir or POLICY_WORKDIR / args.env, suite_datasets_dir()
+    )
     for kind, row in picks.items():
         print(f"{kind}: step {row['step']}, evaluated return {row['eval_return']:.1f}")
 

@@ -4,6 +4,9 @@ A config dataclass documents each field with a docstring right below it (as
 CleanRL does); :func:`field_docs` reads those for ``offirl-bench agents --show``.
 Budgets are a class attribute ``BUDGETS = {"smoke": {...}, "standard": {...},
 "paper": {...}}`` mapping each budget to the fields it changes from the defaults.
+Valid ranges are a class attribute ``BOUNDS = {"lr": POSITIVE, ...}`` (merged along
+the class's bases); every number must also be finite. A config is checked when it is
+made, before any work starts.
 """
 
 from __future__ import annotations
@@ -12,19 +15,50 @@ import ast
 import dataclasses
 import difflib
 import inspect
+import math
 import textwrap
 import typing
 
 from offirl_bench.errors import UserError
 
 BUDGET_NAMES = ("smoke", "standard", "paper")
+
+
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """A valid range for a numeric config field (``None``: unbounded on that side)."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+
+    def admits(self, value: float) -> bool:
+        """Whether ``value`` lies in the range."""
+        above = self.low is None or (value > self.low if self.low_open else value >= self.low)
+        below = self.high is None or (value < self.high if self.high_open else value <= self.high)
+        return above and below
+
+    def __str__(self) -> str:
+        if self.high is None:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        if self.low is None:
+            return f"{'<' if self.high_open else '<='} {self.high:g}"
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+
+POSITIVE = Bound(0, low_open=True)
+NON_NEGATIVE = Bound(0)
+AT_LEAST_ONE = Bound(1)
+FRACTION = Bound(0, 1)
+DISCOUNT = Bound(0, 1, high_open=True)
 BOOKKEEPING_FIELDS = ("log_every", "checkpoint_every", "eval_every")
 """Fields that change how a run is watched, not what it learns: they never make a run a row of its own."""
 
 
 def budgets_of(config_cls: type) -> dict[str, dict]:
-    """The named budgets of a config class."""
-    return dict(getattr(config_cls, "BUDGETS", {}))
+    """The named budgets of a config class (without ``BUDGETS``, each of :data:`BUDGET_NAMES` is the defaults)."""
+    return dict(getattr(config_cls, "BUDGETS", dict.fromkeys(BUDGET_NAMES, {})))
 
 
 def make_config(config_cls: type, budget: str = "standard", overrides: list[str] | None = None):
@@ -34,7 +68,29 @@ def make_config(config_cls: type, budget: str = "standard", overrides: list[str]
         raise UserError(f"unknown budget {budget!r} for {config_cls.__name__}; choose from {', '.join(budgets)}")
     values = dict(budgets[budget])
     values.update(parse_overrides(config_cls, overrides or []))
-    return config_cls(**values)
+    return check_config(config_cls(**values))
+
+
+def bounds_of(config_cls: type) -> dict[str, Bound]:
+    """The valid ranges of a config class's fields, its bases' first."""
+    bounds: dict[str, Bound] = {}
+    for cls in reversed(config_cls.__mro__):
+        bounds.update(cls.__dict__.get("BOUNDS", {}))
+    return bounds
+
+
+def check_config(config):
+    """``config`` if every number in it is finite and within its field's bounds, else a one-line error."""
+    bounds = bounds_of(type(config))
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if not math.isfinite(value):
+            raise UserError(f"bad value {value!r} for {f.name}: must be a finite number")
+        if f.name in bounds and not bounds[f.name].admits(value):
+            raise UserError(f"bad value {value!r} for {f.name}: must be {bounds[f.name]}")
+    return config
 
 
 def parse_overrides(config_cls: type, overrides: list[str]) -> dict:
@@ -55,7 +111,8 @@ def parse_overrides(config_cls: type, overrides: list[str]) -> dict:
 
 
 def parse_value(key: str, raw: str, annotation) -> object:
-    """Parse one override value as ``annotation`` (bool, int, float, str, a ``Literal`` of strings, or an optional of one)."""
+    """Parse one override value as ``annotation`` (bool, int, float, str, a ``Literal`` of strings, or an optional
+    of one)."""
     if typing.get_origin(annotation) is typing.Literal:
         choices = typing.get_args(annotation)
         if raw not in choices:
@@ -85,8 +142,11 @@ def parse_value(key: str, raw: str, annotation) -> object:
 def config_identity(config, budget: str) -> dict:
     """The fields that differ from the budget's own values: what makes a run a distinct leaderboard row."""
     reference = make_config(type(config), budget)
-    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
-            if f.name not in BOOKKEEPING_FIELDS and getattr(config, f.name) != getattr(reference, f.name)}
+    return {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if f.name not in BOOKKEEPING_FIELDS and getattr(config, f.name) != getattr(reference, f.name)
+    }
 
 
 def field_docs(config_cls: type) -> dict[str, str]:
@@ -105,8 +165,12 @@ def _own_field_docs(cls: type) -> dict[str, str]:
     body = tree.body[0].body
     docs = {}
     for node, following in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) \
-                and isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant) \
-                and isinstance(following.value.value, str):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+            and isinstance(following.value.value, str)
+        ):
             docs[node.target.id] = " ".join(following.value.value.split())
     return docs

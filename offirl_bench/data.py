@@ -16,8 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from offirl_bench.dataset_builder import (build_dataset, episodes_sha256, load_recipes, read_manifest, reference_scores,
-                                          suite_datasets_dir)
+from offirl_bench.dataset_builder import (
+    build_dataset,
+    episodes_sha256,
+    load_recipes,
+    read_manifest,
+    reference_scores,
+    suite_datasets_dir,
+)
 from offirl_bench.errors import UserError
 from offirl_bench.tasks import TaskSpec
 
@@ -44,14 +50,17 @@ class Transitions:
         return len(self.obs)
 
     @classmethod
-    def concatenate(cls, parts: list["Transitions"]) -> "Transitions":
+    def concatenate(cls, parts: list[Transitions]) -> Transitions:
         """One part from several, episode ids renumbered so they stay distinct."""
         offset, shifted = 0, []
         for part in parts:
             shifted.append(part.episode_id + offset)
             offset += len(part.episode_starts)
-        arrays = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
-                  for f in fields(cls) if f.name not in ("episode_id", "reward")}
+        arrays = {
+            f.name: np.concatenate([getattr(p, f.name) for p in parts])
+            for f in fields(cls)
+            if f.name not in ("episode_id", "reward")
+        }
         rewards = None if any(p.reward is None for p in parts) else np.concatenate([p.reward for p in parts])
         return cls(episode_id=np.concatenate(shifted), reward=rewards, **arrays)
 
@@ -77,8 +86,9 @@ class OfflineData:
 
 def episodes_to_transitions(episodes: list, with_rewards: bool) -> Transitions:
     """Flatten Minari episodes into :class:`Transitions` (float32 arrays)."""
-    parts: dict[str, list] = {k: [] for k in ("obs", "action", "next_obs", "terminated", "truncated", "timestep",
-                                              "episode_id", "reward")}
+    parts: dict[str, list] = {
+        k: [] for k in ("obs", "action", "next_obs", "terminated", "truncated", "timestep", "episode_id", "reward")
+    }
     starts = []
     for index, episode in enumerate(episodes):
         observations = np.asarray(episode.observations, dtype=np.float32)
@@ -98,8 +108,10 @@ def episodes_to_transitions(episodes: list, with_rewards: bool) -> Transitions:
 
 
 def _unreadable(dataset_id: str, exc: Exception) -> UserError:
-    return UserError(f"dataset {dataset_id} is unreadable ({type(exc).__name__}: {exc}); "
-                     f"rebuild it with `offirl-bench datasets build --force`")
+    return UserError(
+        f"dataset {dataset_id} is unreadable ({type(exc).__name__}: {exc}); "
+        f"rebuild it with `offirl-bench datasets build --force`"
+    )
 
 
 def load_minari_dataset(dataset_id: str):
@@ -108,7 +120,7 @@ def load_minari_dataset(dataset_id: str):
 
     try:
         return minari.load_dataset(dataset_id)
-    except Exception as exc:  # noqa: BLE001 - corrupt files raise many kinds of error
+    except Exception as exc:
         raise _unreadable(dataset_id, exc) from exc
 
 
@@ -139,7 +151,7 @@ def _read_dataset(store: str, dataset_id: str, version: int) -> LoadedDataset:
         episodes = list(dataset.iterate_episodes())
         transitions = episodes_to_transitions(episodes, with_rewards=True)
         sha = episodes_sha256(episodes)
-    except Exception as exc:  # noqa: BLE001 - corrupt files raise many kinds of error
+    except Exception as exc:
         raise _unreadable(dataset_id, exc) from exc
     offsets = np.concatenate([[0], np.cumsum([len(e.actions) for e in episodes])])
     loaded = LoadedDataset(transitions, offsets, sha)
@@ -173,8 +185,11 @@ def read_dataset(dataset_id: str) -> LoadedDataset:
     from minari.storage import get_dataset_path
 
     data_dir = Path(get_dataset_path(dataset_id)) / "data"
-    stats = sorted((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in data_dir.iterdir()) \
-        if data_dir.exists() else []
+    stats = (
+        sorted((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in data_dir.iterdir())
+        if data_dir.exists()
+        else []
+    )
     version = int.from_bytes(hashlib.sha256(repr(stats).encode()).digest()[:7], "big")
     return _read_dataset(os.environ.get("MINARI_DATASETS_PATH", ""), dataset_id, version)
 
@@ -186,11 +201,17 @@ def read_transitions(dataset_id: str, episodes: range | None = None, with_reward
     if episodes is None:
         episodes = range(len(full.episode_starts))
     rows = slice(loaded.episode_offsets[episodes.start], loaded.episode_offsets[episodes.stop])
-    return Transitions(obs=full.obs[rows], action=full.action[rows], next_obs=full.next_obs[rows],
-                       terminated=full.terminated[rows], truncated=full.truncated[rows],
-                       timestep=full.timestep[rows], episode_id=full.episode_id[rows] - episodes.start,
-                       episode_starts=full.episode_starts[episodes.start:episodes.stop],
-                       reward=full.reward[rows] if with_rewards else None)
+    return Transitions(
+        obs=full.obs[rows],
+        action=full.action[rows],
+        next_obs=full.next_obs[rows],
+        terminated=full.terminated[rows],
+        truncated=full.truncated[rows],
+        timestep=full.timestep[rows],
+        episode_id=full.episode_id[rows] - episodes.start,
+        episode_starts=full.episode_starts[episodes.start : episodes.stop],
+        reward=full.reward[rows] if with_rewards else None,
+    )
 
 
 def ensure_datasets(dataset_ids: tuple[str, ...], datasets_dir: Path | None = None) -> None:
@@ -221,8 +242,11 @@ def _build_on_first_use(recipe, recipes, datasets_dir: Path, ref_cache: dict) ->
         ref_cache[recipe.env_id] = reference_scores(recipe.env_id, expert.policy, datasets_dir)
     entry = build_dataset(recipe, datasets_dir, ref_scores=ref_cache[recipe.env_id])
     if recorded is not None and recorded["sha256"] != entry["sha256"]:
-        print(f"offirl-bench: warning: {recipe.dataset_id} differs from the recorded build "
-              f"(sha256 {entry['sha256'][:12]} vs {recorded['sha256'][:12]})", file=sys.stderr)
+        print(
+            f"offirl-bench: warning: {recipe.dataset_id} differs from the recorded build "
+            f"(sha256 {entry['sha256'][:12]} vs {recorded['sha256'][:12]})",
+            file=sys.stderr,
+        )
 
 
 def _download(dataset_id: str) -> None:
@@ -231,9 +255,11 @@ def _download(dataset_id: str) -> None:
     print(f"offirl-bench: downloading dataset {dataset_id} with Minari", file=sys.stderr)
     try:
         minari.download_dataset(dataset_id)
-    except Exception as exc:  # noqa: BLE001 - network and server errors alike
-        raise UserError(f"dataset {dataset_id} is not in the local Minari store, has no recipe in datasets/, "
-                        f"and could not be downloaded ({type(exc).__name__})") from exc
+    except Exception as exc:
+        raise UserError(
+            f"dataset {dataset_id} is not in the local Minari store, has no recipe in datasets/, "
+            f"and could not be downloaded ({type(exc).__name__})"
+        ) from exc
 
 
 def task_reference_scores(task: TaskSpec) -> tuple[float, float]:
@@ -251,16 +277,25 @@ def load_offline_data(task: TaskSpec, with_rewards: bool = False) -> OfflineData
     ensure_datasets(task.datasets)
     expert_set = load_minari_dataset(task.expert_dataset)
     if expert_set.total_episodes < task.expert_episodes:
-        raise UserError(f"{task.expert_dataset} has {expert_set.total_episodes} episodes; "
-                        f"task {task.id} needs {task.expert_episodes}")
+        raise UserError(
+            f"{task.expert_dataset} has {expert_set.total_episodes} episodes; "
+            f"task {task.id} needs {task.expert_episodes}"
+        )
     expert = read_transitions(task.expert_dataset, range(task.expert_episodes), with_rewards)
-    exploratory = Transitions.concatenate([read_transitions(i, with_rewards=with_rewards)
-                                           for i in task.exploratory_datasets])
+    exploratory = Transitions.concatenate(
+        [read_transitions(i, with_rewards=with_rewards) for i in task.exploratory_datasets]
+    )
     space = expert_set.action_space
-    return OfflineData(expert=expert, exploratory=exploratory, obs_dim=expert.obs.shape[1],
-                       act_dim=expert.action.shape[1], action_low=np.asarray(space.low, dtype=np.float32),
-                       action_high=np.asarray(space.high, dtype=np.float32), env_id=task.env_id,
-                       has_rewards=with_rewards)
+    return OfflineData(
+        expert=expert,
+        exploratory=exploratory,
+        obs_dim=expert.obs.shape[1],
+        act_dim=expert.action.shape[1],
+        action_low=np.asarray(space.low, dtype=np.float32),
+        action_high=np.asarray(space.high, dtype=np.float32),
+        env_id=task.env_id,
+        has_rewards=with_rewards,
+    )
 
 
 def dataset_checksums(task: TaskSpec) -> dict[str, dict]:
@@ -270,7 +305,10 @@ def dataset_checksums(task: TaskSpec) -> dict[str, dict]:
     for dataset_id in task.datasets:
         loaded = read_dataset(dataset_id)
         recorded = manifest.get(dataset_id, {}).get("sha256")
-        checksums[dataset_id] = {"sha256": loaded.sha256, "steps": len(loaded.transitions),
-                                 "episodes": len(loaded.transitions.episode_starts),
-                                 "matches_manifest": None if recorded is None else loaded.sha256 == recorded}
+        checksums[dataset_id] = {
+            "sha256": loaded.sha256,
+            "steps": len(loaded.transitions),
+            "episodes": len(loaded.transitions.episode_starts),
+            "matches_manifest": None if recorded is None else loaded.sha256 == recorded,
+        }
     return checksums

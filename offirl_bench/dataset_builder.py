@@ -16,9 +16,9 @@ import hashlib
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -36,9 +36,10 @@ REFERENCE_PROTOCOL = EvalProtocol(episodes=REFERENCE_EPISODES, first_seed=2_000_
 
 
 def suite_datasets_dir() -> Path:
-    """The ``datasets/`` folder: ``$OFFIRL_BENCH_DATASETS_DIR`` or the one beside the package."""
+    """The suite's ``datasets`` folder (recipes, policies, manifest): ``$OFFIRL_BENCH_DATASETS_DIR``, else the one
+    shipped inside the package (``offirl_bench/datasets``, package data, so an installed wheel has it too)."""
     override = os.environ.get("OFFIRL_BENCH_DATASETS_DIR")
-    return Path(override) if override else Path(__file__).resolve().parent.parent / "datasets"
+    return Path(override) if override else Path(__file__).resolve().parent / "datasets"
 
 
 @dataclass(frozen=True)
@@ -63,14 +64,16 @@ def load_recipes(datasets_dir: Path | None = None) -> dict[str, DatasetRecipe]:
     for path in sorted((datasets_dir or suite_datasets_dir()).glob("recipes/*.json")):
         blob = json.loads(path.read_text())
         for kind, part in blob["datasets"].items():
-            recipe = DatasetRecipe(dataset_id=f"offirl/{blob['env']}/{kind}-v0", env_id=blob["env_id"], kind=kind,
-                                   **part)
+            recipe = DatasetRecipe(
+                dataset_id=f"offirl/{blob['env']}/{kind}-v0", env_id=blob["env_id"], kind=kind, **part
+            )
             recipes[recipe.dataset_id] = recipe
     return recipes
 
 
-def policy_act_fn(policy: str, env_id: str, datasets_dir: Path, deterministic: bool,
-                  seed: int) -> Callable[[np.ndarray], np.ndarray]:
+def policy_act_fn(
+    policy: str, env_id: str, datasets_dir: Path, deterministic: bool, seed: int
+) -> Callable[[np.ndarray], np.ndarray]:
     """A batched action function for a recipe's policy (``random`` or an actor checkpoint)."""
     if policy == "random":
         space = gym.make(env_id).action_space
@@ -79,7 +82,7 @@ def policy_act_fn(policy: str, env_id: str, datasets_dir: Path, deterministic: b
     path = datasets_dir / policy
     try:
         actor, _ = load_actor(path)
-    except Exception as exc:  # noqa: BLE001 - unreadable for whatever reason, one message
+    except Exception as exc:
         raise UserError(f"cannot read policy checkpoint {path}: {exc}") from exc
     generator = torch.Generator().manual_seed(seed)
 
@@ -93,8 +96,15 @@ def policy_act_fn(policy: str, env_id: str, datasets_dir: Path, deterministic: b
     return act
 
 
-def collect_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, seed: int, steps: int | None = None,
-                     episodes: int | None = None, num_envs: int = COLLECTION_ENVS, desc: str = "collect") -> list:
+def collect_episodes(
+    act: Callable[[np.ndarray], np.ndarray],
+    env_id: str,
+    seed: int,
+    steps: int | None = None,
+    episodes: int | None = None,
+    num_envs: int = COLLECTION_ENVS,
+    desc: str = "collect",
+) -> list:
     """Collect complete episodes until ``steps`` transitions or ``episodes`` episodes.
 
     Episode ``k`` (in the order episodes start) resets with seed ``seed + k``;
@@ -111,8 +121,9 @@ def collect_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, seed:
     current = [_new_episode(o) for o in obs]
     done_buffers: list = []
     collected = 0
-    bar = tqdm(total=target, desc=desc, unit="step" if steps is not None else "episode",
-               mininterval=1.0, dynamic_ncols=True)
+    bar = tqdm(
+        total=target, desc=desc, unit="step" if steps is not None else "episode", mininterval=1.0, dynamic_ncols=True
+    )
     try:
         while collected < target:
             action = act(obs.astype(np.float32))
@@ -153,9 +164,14 @@ def _append_step(episode: dict, obs, action, reward, terminated, truncated) -> N
 
 def _to_buffer(episode_buffer_cls, episode_id: int, seed: int, episode: dict):
     return episode_buffer_cls(
-        id=episode_id, seed=seed, observations=np.asarray(episode["observations"]),
-        actions=np.asarray(episode["actions"], dtype=np.float32), rewards=np.asarray(episode["rewards"]),
-        terminations=np.asarray(episode["terminations"]), truncations=np.asarray(episode["truncations"]))
+        id=episode_id,
+        seed=seed,
+        observations=np.asarray(episode["observations"]),
+        actions=np.asarray(episode["actions"], dtype=np.float32),
+        rewards=np.asarray(episode["rewards"]),
+        terminations=np.asarray(episode["terminations"]),
+        truncations=np.asarray(episode["truncations"]),
+    )
 
 
 def reference_scores(env_id: str, expert_policy: str, datasets_dir: Path) -> tuple[float, float]:
@@ -176,15 +192,23 @@ def episodes_sha256(episodes) -> str:
     """SHA-256 of episodes (Minari ``EpisodeData`` or the ``EpisodeBuffer``\\ s they were written from)."""
     digest = hashlib.sha256()
     for episode in episodes:
-        for array, dtype in ((episode.observations, np.float64), (episode.actions, np.float64),
-                             (episode.rewards, np.float64), (episode.terminations, bool),
-                             (episode.truncations, bool)):
+        for array, dtype in (
+            (episode.observations, np.float64),
+            (episode.actions, np.float64),
+            (episode.rewards, np.float64),
+            (episode.terminations, bool),
+            (episode.truncations, bool),
+        ):
             digest.update(np.ascontiguousarray(np.asarray(array, dtype=dtype)).tobytes())
     return digest.hexdigest()
 
 
-def build_dataset(recipe: DatasetRecipe, datasets_dir: Path | None = None, steps: int | None = None,
-                  ref_scores: tuple[float, float] | None = None) -> dict:
+def build_dataset(
+    recipe: DatasetRecipe,
+    datasets_dir: Path | None = None,
+    steps: int | None = None,
+    ref_scores: tuple[float, float] | None = None,
+) -> dict:
     """Collect one dataset from its recipe and write it to the local Minari store.
 
     ``steps`` builds a smaller copy (at most that many transitions, or as many
@@ -206,16 +230,29 @@ def build_dataset(recipe: DatasetRecipe, datasets_dir: Path | None = None, steps
     if recipe.dataset_id in minari.list_local_datasets():
         minari.delete_dataset(recipe.dataset_id)
     minari.create_dataset_from_buffers(
-        dataset_id=recipe.dataset_id, buffer=buffers, env=recipe.env_id, algorithm_name=f"offirl-bench {recipe.kind}",
-        ref_min_score=ref_scores[0], ref_max_score=ref_scores[1], num_episodes_average_score=REFERENCE_EPISODES,
+        dataset_id=recipe.dataset_id,
+        buffer=buffers,
+        env=recipe.env_id,
+        eval_env=recipe.env_id,
+        algorithm_name=f"offirl-bench {recipe.kind}",
+        ref_min_score=ref_scores[0],
+        ref_max_score=ref_scores[1],
+        num_episodes_average_score=REFERENCE_EPISODES,
         description=f"{recipe.kind} data for {recipe.env_id}, collected by offirl-bench from {recipe.policy}"
-                    + (f" (a reduced copy: {size})" if steps is not None else ""),
-        author="offirl-bench", author_email="offirl-bench@users.noreply.github.com",
-        code_permalink="https://github.com/offirl-bench/offirl-bench")
+        + (f" (a reduced copy: {size})" if steps is not None else ""),
+        author="offirl-bench",
+        author_email="offirl-bench@users.noreply.github.com",
+        code_permalink="https://github.com/offirl-bench/offirl-bench",
+    )
     entry = manifest_entry(recipe, buffers, ref_scores)
     build_s = time.perf_counter() - started
-    return {**entry, "throughput": {"collect_steps_per_s": entry["steps"] / collect_s,
-                                    "build_steps_per_s": entry["steps"] / build_s}}
+    return {
+        **entry,
+        "throughput": {
+            "collect_steps_per_s": entry["steps"] / collect_s,
+            "build_steps_per_s": entry["steps"] / build_s,
+        },
+    }
 
 
 def _reduced_size(recipe: DatasetRecipe, steps: int | None) -> dict:
@@ -227,9 +264,16 @@ def _reduced_size(recipe: DatasetRecipe, steps: int | None) -> dict:
 def manifest_entry(recipe: DatasetRecipe, buffers: list, ref_scores: tuple[float, float]) -> dict:
     """What ``datasets/manifest.json`` records of one built dataset."""
     returns = [float(np.sum(b.rewards)) for b in buffers]
-    entry = {"env_id": recipe.env_id, "kind": recipe.kind, "episodes": len(buffers),
-             "steps": int(sum(len(b.actions) for b in buffers)), "mean_return": float(np.mean(returns)),
-             "ref_min_score": ref_scores[0], "ref_max_score": ref_scores[1], "sha256": episodes_sha256(buffers)}
+    entry = {
+        "env_id": recipe.env_id,
+        "kind": recipe.kind,
+        "episodes": len(buffers),
+        "steps": int(sum(len(b.actions) for b in buffers)),
+        "mean_return": float(np.mean(returns)),
+        "ref_min_score": ref_scores[0],
+        "ref_max_score": ref_scores[1],
+        "sha256": episodes_sha256(buffers),
+    }
     if recipe.policy != "random":
         entry["checkpoint"] = recipe.policy
     return entry
@@ -255,31 +299,39 @@ def _without_throughput(entry: dict) -> dict:
     return {k: v for k, v in entry.items() if k != "throughput"}
 
 
-D4RL_REFERENCE_SCORES = {"hopper": (-20.272305, 3234.3), "halfcheetah": (-280.178953, 12135.0),
-                         "ant": (-325.6, 3879.7)}
+D4RL_REFERENCE_SCORES = {"hopper": (-20.272305, 3234.3), "halfcheetah": (-280.178953, 12135.0), "ant": (-325.6, 3879.7)}
 """D4RL's (random, expert) returns for its v2 MuJoCo data, for comparison with the literature only."""
 
 
 def write_card(env: str, entries: dict, datasets_dir: Path | None = None) -> Path:
     """``datasets/cards/<env>.md`` and a return histogram, generated from the built datasets."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import minari
 
     cards = (datasets_dir or suite_datasets_dir()) / "cards"
     cards.mkdir(parents=True, exist_ok=True)
-    lines = [f"# Dataset card: {env}", "", "Generated by `offirl-bench datasets build`; do not edit.", "",
-             "| dataset | episodes | transitions | return mean | std | min | median | max | ref_min | ref_max "
-             "| built at (steps/s) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Dataset card: {env}",
+        "",
+        "Generated by `offirl-bench datasets build`; do not edit.",
+        "",
+        "| dataset | episodes | transitions | return mean | std | min | median | max | ref_min | ref_max "
+        "| built at (steps/s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for dataset_id, entry in sorted(entries.items()):
         returns = np.array([float(np.sum(e.rewards)) for e in minari.load_dataset(dataset_id).iterate_episodes()])
         rate = entry.get("throughput", {}).get("build_steps_per_s")
-        lines.append(f"| `{dataset_id}` | {entry['episodes']} | {entry['steps']} | {returns.mean():.1f} | "
-                     f"{returns.std():.1f} | {returns.min():.1f} | {np.median(returns):.1f} | {returns.max():.1f} | "
-                     f"{entry['ref_min_score']:.1f} | {entry['ref_max_score']:.1f} | "
-                     f"{'%.0f' % rate if rate else '–'} |")
+        lines.append(
+            f"| `{dataset_id}` | {entry['episodes']} | {entry['steps']} | {returns.mean():.1f} | "
+            f"{returns.std():.1f} | {returns.min():.1f} | {np.median(returns):.1f} | {returns.max():.1f} | "
+            f"{entry['ref_min_score']:.1f} | {entry['ref_max_score']:.1f} | "
+            f"{f'{rate:.0f}' if rate else '–'} |"
+        )
         ax.hist(returns, bins=40, alpha=0.6, label=entry["kind"])
     ax.set(xlabel="episode return", ylabel="episodes", title=f"{env}: returns by dataset kind")
     ax.legend()
@@ -287,16 +339,22 @@ def write_card(env: str, entries: dict, datasets_dir: Path | None = None) -> Pat
     fig.savefig(cards / f"{env}-returns.png", dpi=120)
     plt.close(fig)
     d4rl_min, d4rl_max = D4RL_REFERENCE_SCORES.get(env, (float("nan"), float("nan")))
-    lines += ["", f"For comparison with the literature only: D4RL's reference scores for {env} were "
-                  f"{d4rl_min:.1f} (random) and {d4rl_max:.1f} (expert); the suite normalises with its own, above.",
-              "", f"![returns]({env}-returns.png)", ""]
+    lines += [
+        "",
+        f"For comparison with the literature only: D4RL's reference scores for {env} were "
+        f"{d4rl_min:.1f} (random) and {d4rl_max:.1f} (expert); the suite normalises with its own, above.",
+        "",
+        f"![returns]({env}-returns.png)",
+        "",
+    ]
     path = cards / f"{env}.md"
     path.write_text("\n".join(lines))
     return path
 
 
-def build_env_datasets(env: str, datasets_dir: Path | None = None, steps: int | None = None,
-                       kinds: tuple[str, ...] | None = None) -> dict:
+def build_env_datasets(
+    env: str, datasets_dir: Path | None = None, steps: int | None = None, kinds: tuple[str, ...] | None = None
+) -> dict:
     """Build every dataset of one environment's recipe (reference scores computed once).
 
     Full-size builds are recorded in the manifest; reduced copies are not.
@@ -309,8 +367,11 @@ def build_env_datasets(env: str, datasets_dir: Path | None = None, steps: int | 
     if expert is None:
         raise UserError(f"the recipe of {env!r} has no expert dataset")
     ref_scores = reference_scores(expert.env_id, expert.policy, datasets_dir)
-    entries = {r.dataset_id: build_dataset(r, datasets_dir, steps, ref_scores)
-               for r in recipes if kinds is None or r.kind in kinds}
+    entries = {
+        r.dataset_id: build_dataset(r, datasets_dir, steps, ref_scores)
+        for r in recipes
+        if kinds is None or r.kind in kinds
+    }
     if steps is None:
         import minari
 

@@ -19,7 +19,7 @@ class EnvBatch:
     def __init__(self, env_id: str, num_envs: int, env_kwargs: dict | None = None):
         self.envs = [gym.make(env_id, **(env_kwargs or {})) for _ in range(num_envs)]
 
-    def __enter__(self) -> "EnvBatch":
+    def __enter__(self) -> EnvBatch:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -30,7 +30,7 @@ class EnvBatch:
         return np.stack([env.reset(seed=seed)[0] for env, seed in zip(self.envs, seeds)])
 
     def reset_ended(self, obs: np.ndarray, ended: np.ndarray, seeds: list) -> np.ndarray:
-        """Reset the environments where ``ended`` is true (``i`` with ``seeds[i]``); ``obs`` with their rows replaced."""
+        """Reset the environments where ``ended`` is true (``i`` with ``seeds[i]``); ``obs`` with those rows new."""
         obs = obs.copy()
         for i in np.flatnonzero(ended):
             obs[i] = self.envs[i].reset(seed=seeds[i])[0]
@@ -40,8 +40,12 @@ class EnvBatch:
         """Step environment ``i`` with ``actions[i]``: stacked observations, rewards, terminations, truncations."""
         results = [env.step(action) for env, action in zip(self.envs, actions)]
         obs, reward, terminated, truncated, _ = zip(*results)
-        return (np.stack(obs), np.asarray(reward, dtype=np.float64), np.asarray(terminated, dtype=bool),
-                np.asarray(truncated, dtype=bool))
+        return (
+            np.stack(obs),
+            np.asarray(reward, dtype=np.float64),
+            np.asarray(terminated, dtype=bool),
+            np.asarray(truncated, dtype=bool),
+        )
 
     def close(self) -> None:
         """Close every environment."""

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -32,8 +32,9 @@ class EvalProtocol:
         return [self.first_seed + i for i in range(self.episodes)]
 
 
-def episode_returns(act: ActFn, env_id: str, env_kwargs: dict, seeds: list[int], num_envs: int = 10,
-                    cost_fn: CostFn | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def episode_returns(
+    act: ActFn, env_id: str, env_kwargs: dict, seeds: list[int], num_envs: int = 10, cost_fn: CostFn | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Run one episode per seed to its end; per-episode returns and lengths in seed order, and the learned cost
     of every visited state-action pair when ``cost_fn`` is given (else ``None``).
 
@@ -92,14 +93,25 @@ def normalized_score(mean_return: float, ref_min: float, ref_max: float) -> floa
     return 100.0 * (mean_return - ref_min) / (ref_max - ref_min)
 
 
-def evaluate(act: ActFn, env_id: str, env_kwargs: dict, protocol: EvalProtocol,
-             ref_min: float | None = None, ref_max: float | None = None, cost_fn: CostFn | None = None) -> dict:
+def evaluate(
+    act: ActFn,
+    env_id: str,
+    env_kwargs: dict,
+    protocol: EvalProtocol,
+    ref_min: float | None = None,
+    ref_max: float | None = None,
+    cost_fn: CostFn | None = None,
+) -> dict:
     """Evaluate ``act`` under ``protocol``; the normalised score is included when reference scores are given, and
     the learned cost on the visited pairs (its mean, and the fraction above :data:`SATURATED_COST`) when
     ``cost_fn`` is."""
     returns, lengths, costs = episode_returns(act, env_id, env_kwargs, protocol.seeds(), protocol.num_envs, cost_fn)
-    result = {"returns": returns.tolist(), "lengths": lengths.tolist(), "mean_return": float(returns.mean()),
-              "std_return": float(returns.std())}
+    result = {
+        "returns": returns.tolist(),
+        "lengths": lengths.tolist(),
+        "mean_return": float(returns.mean()),
+        "std_return": float(returns.std()),
+    }
     if ref_min is not None and ref_max is not None:
         result["normalized_score"] = normalized_score(result["mean_return"], ref_min, ref_max)
     if costs is not None:

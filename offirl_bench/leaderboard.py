@@ -31,7 +31,8 @@ def group_runs(records: list[dict]) -> dict[str, dict[str, list[dict]]]:
 
 
 def score_matrix(runs_by_task: dict[str, list[dict]], tasks: list[str]) -> np.ndarray | None:
-    """Normalised scores as ``(runs, tasks)`` (rliable's layout), truncated to the fewest seeds; ``None`` if a task is missing."""
+    """Normalised scores as ``(runs, tasks)`` (rliable's layout), truncated to the fewest seeds; ``None`` if a task
+    is missing."""
     if any(t not in runs_by_task for t in tasks):
         return None
     per_task = [sorted(runs_by_task[t], key=lambda r: r["seed"]) for t in tasks]
@@ -79,10 +80,17 @@ def aggregate(matrices: dict[str, np.ndarray], seed: int = 0) -> dict[str, dict]
         return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
 
     points, intervals = bootstrap_per_row(matrices, iqm_and_mean, seed)
-    return {label: {"iqm": float(points[label][0]), "iqm_ci": intervals[label][:, 0].tolist(),
-                    "mean": float(points[label][1]), "mean_ci": intervals[label][:, 1].tolist(),
-                    "runs": int(matrices[label].shape[0]), "tasks": int(matrices[label].shape[1])}
-            for label in matrices}
+    return {
+        label: {
+            "iqm": float(points[label][0]),
+            "iqm_ci": intervals[label][:, 0].tolist(),
+            "mean": float(points[label][1]),
+            "mean_ci": intervals[label][:, 1].tolist(),
+            "runs": int(matrices[label].shape[0]),
+            "tasks": int(matrices[label].shape[1]),
+        }
+        for label in matrices
+    }
 
 
 def row_name(label: str, runs_by_task: dict[str, list[dict]]) -> str:
@@ -110,7 +118,9 @@ def quality_table(rows: dict, tasks: list[str]) -> list[str]:
         for task in tasks:
             runs = [r for r in runs_by_task.get(task, []) if r.get("reward_quality")]
             if runs:
-                cells = [_mean_or_dash([r["reward_quality"].get(k) for r in runs]) for k in ("pearson", "spearman", "auc")]
+                cells = [
+                    _mean_or_dash([r["reward_quality"].get(k) for r in runs]) for k in ("pearson", "spearman", "auc")
+                ]
                 lines.append(f"| {label} | {task} | " + " | ".join(cells) + f" | {len(runs)} |")
     return lines if len(lines) > 2 else []
 
@@ -124,8 +134,10 @@ def aggregate_table(stats: dict[str, dict], rows: dict) -> list[str]:
     """Markdown: IQM and mean with their intervals."""
     lines = ["| agent | IQM [95% CI] | mean [95% CI] | tasks | runs per task |", "|---|---|---|---|---|"]
     for label, s in stats.items():
-        lines.append(f"| {row_name(label, rows[label])} | {s['iqm']:.1f} [{s['iqm_ci'][0]:.1f}, {s['iqm_ci'][1]:.1f}] "
-                     f"| {s['mean']:.1f} [{s['mean_ci'][0]:.1f}, {s['mean_ci'][1]:.1f}] | {s['tasks']} | {s['runs']} |")
+        lines.append(
+            f"| {row_name(label, rows[label])} | {s['iqm']:.1f} [{s['iqm_ci'][0]:.1f}, {s['iqm_ci'][1]:.1f}] "
+            f"| {s['mean']:.1f} [{s['mean_ci'][0]:.1f}, {s['mean_ci'][1]:.1f}] | {s['tasks']} | {s['runs']} |"
+        )
     return lines
 
 
@@ -157,17 +169,26 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
         lines += [f"## {env}", "", *task_table(rows, tasks), ""]
         matrices = comparable_matrices(rows, tasks)
         if matrices:
-            lines += [f"Aggregate over the {len(tasks)} {env} tasks (rows that ran all of them):", "",
-                      *aggregate_table(aggregate(matrices), rows), ""]
+            lines += [
+                f"Aggregate over the {len(tasks)} {env} tasks (rows that ran all of them):",
+                "",
+                *aggregate_table(aggregate(matrices), rows),
+                "",
+            ]
         plot_box(env_scores(rows, tasks), env, figures / f"box-{env}.png")
         lines += [f"![{env} scores](figures/box-{env}.png)", ""]
     lines += _overall_section(rows, envs, figures)
     quality = quality_table(rows, sorted({r["task"] for r in records}))
     if quality:
-        lines += ["## Learned reward quality", "",
-                  "Correlation of `-cost` with the true reward and AUC of expert-vs-exploratory separation, "
-                  "on held-out transitions (computed by the suite; agents never see these rewards).", "",
-                  *quality, ""]
+        lines += [
+            "## Learned reward quality",
+            "",
+            "Correlation of `-cost` with the true reward and AUC of expert-vs-exploratory separation, "
+            "on held-out transitions (computed by the suite; agents never see these rewards).",
+            "",
+            *quality,
+            "",
+        ]
     lines += _ablation_section(rows, figures)
     path = Path(out_dir) / "LEADERBOARD.md"
     tmp = path.with_suffix(".tmp")
@@ -177,11 +198,16 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
 
 
 def _header(records: list[dict]) -> list[str]:
-    return ["# offirl-bench leaderboard", "",
-            f"Generated by `offirl-bench leaderboard` from {len(records)} run records. Do not edit by hand.", "",
-            "Scores are normalised: 0 is the random policy, 100 the expert (`100 * (R - ref_min) / (ref_max - ref_min)`),"
-            " for the final policy of each run, evaluated under the task's fixed protocol. "
-            f"Rows marked {TRUE_REWARD_MARK} use the true reward (an upper bound, not an IRL agent).", ""]
+    return [
+        "# offirl-bench leaderboard",
+        "",
+        f"Generated by `offirl-bench leaderboard` from {len(records)} run records. Do not edit by hand.",
+        "",
+        "Scores are normalised: 0 is the random policy, 100 the expert (`100 * (R - ref_min) / (ref_max - ref_min)`),"
+        " for the final policy of each run, evaluated under the task's fixed protocol. "
+        f"Rows marked {TRUE_REWARD_MARK} use the true reward (an upper bound, not an IRL agent).",
+        "",
+    ]
 
 
 def _overall_section(rows: dict, envs: dict[str, list[str]], figures: Path) -> list[str]:
@@ -192,37 +218,58 @@ def _overall_section(rows: dict, envs: dict[str, list[str]], figures: Path) -> l
     stats = aggregate(matrices)
     plot_aggregates(stats, figures / "aggregate.png")
     plot_profiles(matrices, figures / "profiles.png")
-    return ["## Overall", "", f"Rows that ran all {len(all_tasks)} tasks.", "", *aggregate_table(stats, rows), "",
-            "![aggregate](figures/aggregate.png)", "", "![performance profiles](figures/profiles.png)", ""]
+    return [
+        "## Overall",
+        "",
+        f"Rows that ran all {len(all_tasks)} tasks.",
+        "",
+        *aggregate_table(stats, rows),
+        "",
+        "![aggregate](figures/aggregate.png)",
+        "",
+        "![performance profiles](figures/profiles.png)",
+        "",
+    ]
 
 
 def _ablation_section(rows: dict, figures: Path) -> list[str]:
-    variants = {label: runs for label, runs in rows.items()
-                if any(f"+{field}=" in label for field in ABLATION_FIELDS)}
+    variants = {label: runs for label, runs in rows.items() if any(f"+{field}=" in label for field in ABLATION_FIELDS)}
     if not variants:
         return []
     bases = {label.split("+")[0] for label in variants}
     tasks = sorted({task for runs in variants.values() for task in runs})
-    shown = {label: {t: runs[t] for t in tasks if t in runs} for label, runs in rows.items()
-             if label.split("+")[0] in bases}
+    shown = {
+        label: {t: runs[t] for t in tasks if t in runs} for label, runs in rows.items() if label.split("+")[0] in bases
+    }
     plot_ablation(shown, figures / "ablation.png")
-    return ["## Ablation of the future-state sources", "",
-            "Each variant sets one of the cost buffer's source fractions (`f_D`, `f_A`, `f_B`) to zero; "
-            "the base row uses 1/3 each.", "",
-            *task_table(shown, tasks), "", "![ablation](figures/ablation.png)", ""]
+    return [
+        "## Ablation of the future-state sources",
+        "",
+        "Each variant sets one of the cost buffer's source fractions (`f_D`, `f_A`, `f_B`) to zero; "
+        "the base row uses 1/3 each.",
+        "",
+        *task_table(shown, tasks),
+        "",
+        "![ablation](figures/ablation.png)",
+        "",
+    ]
 
 
 def _pyplot():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
 def env_scores(rows: dict, tasks: list[str]) -> dict[str, np.ndarray]:
     """Every normalised score of each row on the given tasks (rows with none are left out)."""
-    scores = {label: np.array([r["final"]["normalized_score"] for t in tasks for r in runs.get(t, [])])
-              for label, runs in rows.items()}
+    scores = {
+        label: np.array([r["final"]["normalized_score"] for t in tasks for r in runs.get(t, [])])
+        for label, runs in rows.items()
+    }
     return {label: s for label, s in scores.items() if len(s)}
 
 
@@ -266,8 +313,14 @@ def plot_profiles(matrices: dict[str, np.ndarray], path: Path, seed: int = 0) ->
     taus = np.linspace(min(0.0, min(float(m.min()) for m in matrices.values())), top, 101)
     profiles, bands = bootstrap_per_row(matrices, lambda scores: rly.score_distributions(scores, taus), seed)
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=bands, ax=ax,
-                                         xlabel="normalised score (τ)", ylabel="fraction of runs > τ")
+    plot_utils.plot_performance_profiles(
+        profiles,
+        taus,
+        performance_profile_cis=bands,
+        ax=ax,
+        xlabel="normalised score (τ)",
+        ylabel="fraction of runs > τ",
+    )
     ax.legend(list(matrices), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -286,8 +339,15 @@ def plot_ablation(rows: dict, path: Path) -> None:
         for t, task in enumerate(tasks):
             scores = [r["final"]["normalized_score"] for r in rows[label].get(task, [])]
             if scores:
-                ax.bar(t + k * width, np.mean(scores), width, yerr=np.std(scores), color=f"C{k}", alpha=0.7,
-                       label=legend_label)
+                ax.bar(
+                    t + k * width,
+                    np.mean(scores),
+                    width,
+                    yerr=np.std(scores),
+                    color=f"C{k}",
+                    alpha=0.7,
+                    label=legend_label,
+                )
                 legend_label = None
                 ax.plot([t + k * width] * len(scores), scores, "k.", markersize=6)
     ax.set_xticks(np.arange(len(tasks)) + 0.4 - width / 2, tasks)

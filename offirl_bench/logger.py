@@ -13,20 +13,26 @@ from __future__ import annotations
 import csv
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import torch
-from tqdm import tqdm
 
 from offirl_bench.errors import UserError
+from offirl_bench.threads import ProgressBar
 
 
 class Logger:
     """Writes ``metrics-<section>.csv`` and ``checkpoint.pt`` under ``run_dir``."""
 
-    def __init__(self, run_dir: Path, resume: bool = False, tensorboard: bool = False, quiet: bool = False,
-                 use_cache: bool = True):
+    def __init__(
+        self,
+        run_dir: Path,
+        resume: bool = False,
+        tensorboard: bool = False,
+        quiet: bool = False,
+        use_cache: bool = True,
+    ):
         self.run_dir = Path(run_dir)
         self.use_cache = use_cache
         """Whether agents may reuse cached artefacts (a trained dynamics ensemble) across runs."""
@@ -78,10 +84,17 @@ class Logger:
             self._writers[section] = (writer, handle)
         return self._writers[section]
 
-    def progress(self, total: int, desc: str, initial: int = 0) -> tqdm:
-        """A progress bar for a long loop (quiet in tests)."""
-        return tqdm(total=total, initial=initial, desc=desc, disable=self.quiet, dynamic_ncols=True,
-                    mininterval=1.0 if sys.stderr.isatty() else 30.0, file=sys.stderr)
+    def progress(self, total: int, desc: str, initial: int = 0) -> ProgressBar:
+        """A progress bar for a long loop (quiet in tests); its updates also let ``--threads auto`` follow the load."""
+        return ProgressBar(
+            total=total,
+            initial=initial,
+            desc=desc,
+            disable=self.quiet,
+            dynamic_ncols=True,
+            mininterval=1.0 if sys.stderr.isatty() else 30.0,
+            file=sys.stderr,
+        )
 
     @property
     def checkpoint_path(self) -> Path:
@@ -90,7 +103,7 @@ class Logger:
 
     def save_checkpoint(self, state: dict) -> None:
         """Write a resumable checkpoint atomically (tensors, numbers, strings, lists, dicts)."""
-        tmp = self.checkpoint_path.with_suffix(".tmp")
+        tmp = self.checkpoint_path.with_name(f".checkpoint.{os.getpid()}.tmp")
         torch.save(state, tmp)
         os.replace(tmp, self.checkpoint_path)
 
@@ -100,7 +113,7 @@ class Logger:
             return None
         try:
             return torch.load(self.checkpoint_path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is the same error
+        except Exception as exc:
             raise UserError(f"cannot read checkpoint {self.checkpoint_path}: {type(exc).__name__}") from exc
 
     def close(self) -> None:

@@ -20,7 +20,7 @@ def set_state_from_obs(env, obs: np.ndarray) -> None:
     dropped = DROPPED_POSITIONS[base.spec.id.split("-")[0]] if base.spec else 1
     nq, nv = base.model.nq, base.model.nv
     qpos = np.concatenate([np.zeros(dropped), obs[: nq - dropped]])
-    qvel = obs[nq - dropped: nq - dropped + nv]
+    qvel = obs[nq - dropped : nq - dropped + nv]
     base.set_state(qpos.astype(np.float64), qvel.astype(np.float64))
 
 
@@ -42,7 +42,7 @@ def real_rollouts(env_id: str, starts: np.ndarray, actions: np.ndarray) -> np.nd
             obs, _, terminated, _, _ = env.step(actions[i, t])
             out[i, t] = obs
             if terminated:
-                out[i, t + 1:] = obs
+                out[i, t + 1 :] = obs
                 break
     env.close()
     return out

@@ -52,8 +52,15 @@ class EnsembleMLP(nn.Module):
     ``(members, batch, in)`` gives each member its own batch.
     """
 
-    def __init__(self, members: int, in_features: int, out_features: int, hidden: int, layers: int,
-                 activation: type[nn.Module] = nn.ReLU):
+    def __init__(
+        self,
+        members: int,
+        in_features: int,
+        out_features: int,
+        hidden: int,
+        layers: int,
+        activation: type[nn.Module] = nn.ReLU,
+    ):
         super().__init__()
         sizes = [in_features] + [hidden] * layers
         self.members = members
@@ -69,8 +76,9 @@ class EnsembleMLP(nn.Module):
         return self.out(x)
 
 
-def mlp(in_features: int, out_features: int, hidden: int, layers: int,
-        activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+def mlp(
+    in_features: int, out_features: int, hidden: int, layers: int, activation: type[nn.Module] = nn.ReLU
+) -> nn.Sequential:
     """A plain MLP with ``layers`` hidden layers of ``hidden`` units."""
     sizes = [in_features] + [hidden] * layers
     modules: list[nn.Module] = []
@@ -83,8 +91,15 @@ def mlp(in_features: int, out_features: int, hidden: int, layers: int,
 class SquashedGaussianActor(nn.Module):
     """The tanh-squashed Gaussian policy of SAC, scaled to the action bounds."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int, layers: int,
-                 action_low: torch.Tensor | None = None, action_high: torch.Tensor | None = None):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: int,
+        layers: int,
+        action_low: torch.Tensor | None = None,
+        action_high: torch.Tensor | None = None,
+    ):
         super().__init__()
         self.trunk = mlp(obs_dim, 2 * act_dim, hidden, layers)
         low = torch.full((act_dim,), -1.0) if action_low is None else torch.as_tensor(action_low, dtype=torch.float32)
@@ -124,9 +139,14 @@ class SquashedGaussianActor(nn.Module):
 
     def spec(self) -> dict:
         """The constructor arguments, so a checkpoint can rebuild the network."""
-        return {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "hidden": self.hidden_size, "layers": self.layers,
-                "action_low": (self.action_bias - self.action_scale).tolist(),
-                "action_high": (self.action_bias + self.action_scale).tolist()}
+        return {
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": self.hidden_size,
+            "layers": self.layers,
+            "action_low": (self.action_bias - self.action_scale).tolist(),
+            "action_high": (self.action_bias + self.action_scale).tolist(),
+        }
 
 
 def save_actor(actor: SquashedGaussianActor, path, **extra) -> None:
@@ -138,8 +158,14 @@ def load_actor(path, device: str | torch.device = "cpu") -> tuple[SquashedGaussi
     """Load an actor saved by :func:`save_actor`; returns the actor and the saved extras."""
     blob = torch.load(path, map_location=device, weights_only=True)
     spec = blob["spec"]
-    actor = SquashedGaussianActor(spec["obs_dim"], spec["act_dim"], spec["hidden"], spec["layers"],
-                                  torch.tensor(spec["action_low"]), torch.tensor(spec["action_high"]))
+    actor = SquashedGaussianActor(
+        spec["obs_dim"],
+        spec["act_dim"],
+        spec["hidden"],
+        spec["layers"],
+        torch.tensor(spec["action_low"]),
+        torch.tensor(spec["action_high"]),
+    )
     actor.load_state_dict(blob["state_dict"])
     extras = {k: v for k, v in blob.items() if k not in ("spec", "state_dict")}
     return actor.to(device).eval(), extras

@@ -14,15 +14,25 @@ DEFAULT_RESULTS_DIR = Path("runs") / "results"
 """Where ``eval`` writes by default: a user's own runs never overwrite the published ones."""
 LEADERBOARD_RESULTS_DIR = Path("leaderboard") / "results"
 """The published run records that ``offirl-bench leaderboard`` reads by default."""
-REQUIRED_KEYS = ("schema_version", "agent", "task", "seed", "budget", "config", "uses_true_reward", "final",
-                 "datasets", "versions", "wall_s")
+REQUIRED_KEYS = (
+    "schema_version",
+    "agent",
+    "task",
+    "seed",
+    "budget",
+    "config",
+    "uses_true_reward",
+    "final",
+    "datasets",
+    "versions",
+    "wall_s",
+)
 
 
 def run_label(agent: str, budget: str, identity: dict) -> str:
     """The folder name of a run's row: the agent, its budget unless standard, and any changed config fields."""
     label = agent if budget == "standard" else f"{agent}@{budget}"
-    return label + "".join(f"+{k}={v:g}" if isinstance(v, float) else f"+{k}={v}"
-                           for k, v in sorted(identity.items()))
+    return label + "".join(f"+{k}={v:g}" if isinstance(v, float) else f"+{k}={v}" for k, v in sorted(identity.items()))
 
 
 def record_path(out_dir: Path, task: str, label: str, seed: int) -> Path:
@@ -32,10 +42,20 @@ def record_path(out_dir: Path, task: str, label: str, seed: int) -> Path:
 
 def write_record(path: Path, record: dict) -> Path:
     """Write a run record to a temporary file, then rename it into place."""
+    return write_file_atomically(path, json.dumps(record, indent=2, allow_nan=False) + "\n")
+
+
+def write_file_atomically(path: Path, content: bytes | str) -> Path:
+    """Write ``content`` to a temporary name unique to this process beside ``path``, then rename it into place:
+    a reader sees the old file or the new one, never half of one, and two processes never share a temporary."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(content.encode() if isinstance(content, str) else content)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -68,10 +88,16 @@ def git_commit() -> str | None:
     """The commit of the suite's checkout, with ``+dirty`` if it has uncommitted changes; ``None`` outside git."""
     root = Path(__file__).resolve().parent.parent
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return None
     return commit + ("+dirty" if dirty else "")

@@ -9,7 +9,7 @@ exploratory transitions.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from scipy import stats
@@ -31,17 +31,24 @@ def quality_sample(task: TaskSpec, seed: int = 0) -> dict[str, np.ndarray]:
     """Held-out expert transitions and exploratory transitions with their true rewards."""
     rng = np.random.default_rng(seed)
     expert_set = load_minari_dataset(task.expert_dataset)
-    held_out = range(task.expert_episodes, expert_set.total_episodes) \
-        if expert_set.total_episodes > task.expert_episodes else range(expert_set.total_episodes)
+    held_out = (
+        range(task.expert_episodes, expert_set.total_episodes)
+        if expert_set.total_episodes > task.expert_episodes
+        else range(expert_set.total_episodes)
+    )
     expert = read_transitions(task.expert_dataset, held_out, with_rewards=True)
     exploratory = [read_transitions(i, with_rewards=True) for i in task.exploratory_datasets]
     parts = [(expert, True)] + [(part, False) for part in exploratory]
-    picked = [(part, is_expert, rng.choice(len(part), min(len(part), SAMPLE_PER_PART), replace=False))
-              for part, is_expert in parts]
-    return {"obs": np.concatenate([p.obs[i] for p, _, i in picked]),
-            "action": np.concatenate([p.action[i] for p, _, i in picked]),
-            "reward": np.concatenate([p.reward[i] for p, _, i in picked]),
-            "is_expert": np.concatenate([np.full(len(i), e) for _, e, i in picked])}
+    picked = [
+        (part, is_expert, rng.choice(len(part), min(len(part), SAMPLE_PER_PART), replace=False))
+        for part, is_expert in parts
+    ]
+    return {
+        "obs": np.concatenate([p.obs[i] for p, _, i in picked]),
+        "action": np.concatenate([p.action[i] for p, _, i in picked]),
+        "reward": np.concatenate([p.reward[i] for p, _, i in picked]),
+        "is_expert": np.concatenate([np.full(len(i), e) for _, e, i in picked]),
+    }
 
 
 def reward_quality(cost: Callable[[np.ndarray, np.ndarray], np.ndarray], task: TaskSpec) -> dict:
@@ -51,6 +58,8 @@ def reward_quality(cost: Callable[[np.ndarray, np.ndarray], np.ndarray], task: T
     if np.std(learned) == 0:
         correlations = {"pearson": None, "spearman": None}
     else:
-        correlations = {"pearson": float(stats.pearsonr(learned, sample["reward"])[0]),
-                        "spearman": float(stats.spearmanr(learned, sample["reward"])[0])}
+        correlations = {
+            "pearson": float(stats.pearsonr(learned, sample["reward"])[0]),
+            "spearman": float(stats.spearmanr(learned, sample["reward"])[0]),
+        }
     return {**correlations, "auc": roc_auc(learned, sample["is_expert"]), "samples": int(len(learned))}

@@ -14,15 +14,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from offirl_bench.agents import has_cost, resolve_agent, uses_true_reward
+from offirl_bench.agents import config_class, has_cost, make_agent, resolve_agent, uses_true_reward, what_it_lacks
 from offirl_bench.config import config_identity, make_config
 from offirl_bench.data import dataset_checksums, load_offline_data, task_reference_scores
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import evaluate
 from offirl_bench.logger import Logger, read_metrics
 from offirl_bench.nn import resolve_device
-from offirl_bench.results import (DEFAULT_RESULTS_DIR, SCHEMA_VERSION, package_versions, record_path, run_label,
-                                  write_record)
+from offirl_bench.results import (
+    DEFAULT_RESULTS_DIR,
+    SCHEMA_VERSION,
+    package_versions,
+    record_path,
+    run_label,
+    write_record,
+)
 from offirl_bench.reward_quality import reward_quality
 from offirl_bench.tasks import get_task
 
@@ -54,13 +60,33 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def run(request: RunRequest) -> tuple[Path, dict]:
-    """Train and evaluate one agent on one task with one seed; returns the record's path and the record."""
+@dataclass(frozen=True)
+class RunPlan:
+    """A request resolved and checked before any work: the task, the agent class, its config, the row label and
+    where the record goes."""
+
+    task: object
+    agent_cls: type
+    config: object
+    label: str
+    path: Path
+    eval_every: int
+
+
+def plan(request: RunRequest) -> RunPlan:
+    """Resolve a request's task, agent and config (each a one-line error when wrong) and its record's path."""
     task = get_task(request.task)
     agent_cls = resolve_agent(request.agent)
-    config = make_config(agent_cls.Config, request.budget, request.overrides)
+    config = make_config(config_class(agent_cls), request.budget, request.overrides)
     label = run_label(agent_name(request.agent), request.budget, config_identity(config, request.budget))
     path = record_path(request.out_dir, task.id, label, request.seed)
+    return RunPlan(task, agent_cls, config, label, path, curve_interval(request, config))
+
+
+def run(request: RunRequest) -> tuple[Path, dict]:
+    """Train and evaluate one agent on one task with one seed; returns the record's path and the record."""
+    planned = plan(request)
+    task, agent_cls, config, label, path = planned.task, planned.agent_cls, planned.config, planned.label, planned.path
     if path.exists() and not request.overwrite:
         if not request.resume:
             raise UserError(f"{path} exists; pass --overwrite to replace it (--resume skips finished runs)")
@@ -73,9 +99,16 @@ def run(request: RunRequest) -> tuple[Path, dict]:
     data = load_offline_data(task, with_rewards=true_reward)
     ref_min, ref_max = task_reference_scores(task)
     run_dir = path.with_suffix("")
-    logger = Logger(run_dir, resume=request.resume, tensorboard=request.tensorboard, quiet=request.quiet,
-                    use_cache=request.use_cache)
-    agent = agent_cls(config, seed=request.seed, device=str(device))
+    logger = Logger(
+        run_dir,
+        resume=request.resume,
+        tensorboard=request.tensorboard,
+        quiet=request.quiet,
+        use_cache=request.use_cache,
+    )
+    agent = make_agent(agent_cls, config, request.seed, str(device))
+    if what_it_lacks(agent_cls):
+        _say(request, f"note: {request.agent} has {'; '.join(what_it_lacks(agent_cls))}")
     cost_fn = agent.cost if has_cost(agent) else None
 
     def evaluate_policy() -> dict:
@@ -83,7 +116,7 @@ def run(request: RunRequest) -> tuple[Path, dict]:
             result = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
         return {k: v for k, v in result.items() if k in CURVE_KEYS}
 
-    logger.watch(evaluate_policy, curve_interval(request, config))
+    logger.watch(evaluate_policy, planned.eval_every)
     started = time.perf_counter()
     try:
         agent.fit(data, logger=logger)
@@ -92,22 +125,34 @@ def run(request: RunRequest) -> tuple[Path, dict]:
     finally:
         logger.close()
     train_s = time.perf_counter() - started
-    agent.save(run_dir / "agent.pt")
+    if callable(getattr(agent, "save", None)):
+        agent.save(run_dir / "agent.pt")
     _say(request, f"evaluating on {task.env_id}: {task.protocol.episodes} episodes")
     final = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
     curve = learning_curve(run_dir)
     record = {
-        "schema_version": SCHEMA_VERSION, "agent": agent_name(request.agent), "agent_spec": request.agent,
-        "label": label, "task": task.id, "seed": request.seed, "budget": request.budget,
-        "config": dataclasses.asdict(config), "config_identity": config_identity(config, request.budget),
-        "uses_true_reward": true_reward, "env_id": task.env_id,
+        "schema_version": SCHEMA_VERSION,
+        "agent": agent_name(request.agent),
+        "agent_spec": request.agent,
+        "label": label,
+        "task": task.id,
+        "seed": request.seed,
+        "budget": request.budget,
+        "config": dataclasses.asdict(config),
+        "config_identity": config_identity(config, request.budget),
+        "uses_true_reward": true_reward,
+        "env_id": task.env_id,
         "datasets": dataset_checksums(task),
         "reference_scores": {"ref_min_score": ref_min, "ref_max_score": ref_max},
-        "protocol": dataclasses.asdict(task.protocol), "final": final, "curve": curve,
+        "protocol": dataclasses.asdict(task.protocol),
+        "final": final,
+        "curve": curve,
         "best": max(curve, key=lambda point: point["normalized_score"]) if curve else None,
         "reward_quality": reward_quality(agent.cost, task) if has_cost(agent) else None,
         "extras": getattr(agent, "run_extras", lambda: {})(),
-        "device": str(device), "train_s": train_s, "wall_s": time.perf_counter() - started,
+        "device": str(device),
+        "train_s": train_s,
+        "wall_s": time.perf_counter() - started,
         "versions": package_versions(),
     }
     return write_record(path, record), record
@@ -127,8 +172,10 @@ def curve_interval(request: RunRequest, config) -> int:
 
 def learning_curve(run_dir: Path) -> list[dict]:
     """The run's curve points, ``{updates, mean_return, normalized_score, ...}`` in update order."""
-    return [{"updates": row["step"], **{k: row[k] for k in CURVE_KEYS if k in row}}
-            for row in read_metrics(run_dir, "curve")]
+    return [
+        {"updates": row["step"], **{k: row[k] for k in CURVE_KEYS if k in row}}
+        for row in read_metrics(run_dir, "curve")
+    ]
 
 
 @contextmanager

@@ -8,8 +8,8 @@ is fused Adam; metrics stay on the device as tensors until the caller asks.
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 from torch import nn
@@ -44,8 +44,14 @@ class SACConfig:
 class SAC(nn.Module):
     """Actor, twin critics, target critics and automatic temperature (target entropy ``-|A|``)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig,
-                 action_low: torch.Tensor | None = None, action_high: torch.Tensor | None = None):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        config: SACConfig,
+        action_low: torch.Tensor | None = None,
+        action_high: torch.Tensor | None = None,
+    ):
         super().__init__()
         self.config = config
         self.actor = SquashedGaussianActor(obs_dim, act_dim, config.hidden, config.layers, action_low, action_high)
@@ -62,8 +68,9 @@ class SAC(nn.Module):
         net = self.critic_target if target else self.critic
         return net(torch.cat([obs, action], dim=-1)).squeeze(-1)
 
-    def update(self, batch: dict[str, torch.Tensor],
-               critic_regulariser: CriticRegulariser | None = None) -> dict[str, torch.Tensor]:
+    def update(
+        self, batch: dict[str, torch.Tensor], critic_regulariser: CriticRegulariser | None = None
+    ) -> dict[str, torch.Tensor]:
         """One gradient step on critics, actor and temperature from ``batch``.
 
         ``batch`` holds ``obs``, ``action``, ``reward``, ``next_obs`` and ``done``.
@@ -111,8 +118,11 @@ class SAC(nn.Module):
 
     def optimiser_state(self) -> dict:
         """The three optimisers' states, for a resumable checkpoint."""
-        return {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict(),
-                "alpha": self.alpha_opt.state_dict()}
+        return {
+            "actor": self.actor_opt.state_dict(),
+            "critic": self.critic_opt.state_dict(),
+            "alpha": self.alpha_opt.state_dict(),
+        }
 
     def load_optimiser_state(self, state: dict) -> None:
         """Restore what :meth:`optimiser_state` returned."""

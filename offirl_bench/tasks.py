@@ -105,10 +105,15 @@ def _load_plugins() -> None:
 def _register_builtin_tasks() -> None:
     for env, env_id in ENVIRONMENTS.items():
         for variant, kinds in EXPLORATORY_KINDS.items():
-            register_task(TaskSpec(
-                id=f"{env}-{variant}", env_id=env_id, expert_dataset=dataset_id(env, "expert"),
-                exploratory_datasets=tuple(dataset_id(env, kind) for kind in kinds),
-                description=f"{env_id}: 10 expert episodes + {' and '.join(kinds)} exploratory data"))
+            register_task(
+                TaskSpec(
+                    id=f"{env}-{variant}",
+                    env_id=env_id,
+                    expert_dataset=dataset_id(env, "expert"),
+                    exploratory_datasets=tuple(dataset_id(env, kind) for kind in kinds),
+                    description=f"{env_id}: 10 expert episodes + {' and '.join(kinds)} exploratory data",
+                )
+            )
 
 
 _register_builtin_tasks()

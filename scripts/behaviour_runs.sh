@@ -8,7 +8,7 @@ declare -A target=([hopper]=3000 [halfcheetah]=7000 [ant]=3000)
 max_steps=2000000  # the replay buffer holds every step; SAC's usual 1M is reached first on Hopper and HalfCheetah
 envs=("$@"); [ ${#envs[@]} -gt 0 ] || envs=(halfcheetah ant)
 for env in "${envs[@]}"; do
-  if [ ! -f "datasets/recipes/$env.json" ]; then
+  if [ ! -f "offirl_bench/datasets/recipes/$env.json" ]; then
     echo "== $(date -u +%H:%M:%S) SAC $env until return ${target[$env]}"
     .venv/bin/offirl-bench datasets train-policy --env "$env" --resume --threads 1 --stop-at-return "${target[$env]}" \
       --total-steps "$max_steps"

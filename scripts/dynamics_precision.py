@@ -26,9 +26,19 @@ def main(task_id: str, seed: int) -> None:
         config = make_config(ComboConfig, "standard", [f"model_precision={precision}"])
         model, report = cached_dynamics(everything, data.env_id, config.dynamics(), False, seed, torch.device("cpu"))
         error = rollout_error(model, everything, data.env_id, starts=config.model_error_starts, seed=seed)
-        print(json.dumps({"precision": precision, "holdout_mse": report["holdout_mse"], "epochs": report["epochs"],
-                          "train_s": report["train_s"], "cached": report["cached"],
-                          "mse_by_step": error["mse_by_step"]}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "precision": precision,
+                    "holdout_mse": report["holdout_mse"],
+                    "epochs": report["epochs"],
+                    "train_s": report["train_s"],
+                    "cached": report["cached"],
+                    "mse_by_step": error["mse_by_step"],
+                }
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -26,23 +26,30 @@ def tiny_expert(obs_dim: int = 11, act_dim: int = 3) -> SquashedGaussianActor:
     return actor
 
 
-def make_tiny_recipe(datasets_dir: Path, env: str = "hopper", env_id: str = "Hopper-v5", obs_dim: int = 11,
-                     act_dim: int = 3) -> Path:
+def make_tiny_recipe(
+    datasets_dir: Path, env: str = "hopper", env_id: str = "Hopper-v5", obs_dim: int = 11, act_dim: int = 3
+) -> Path:
     """A recipe whose expert and medium are small actors made here (seeded), random is uniform."""
     policies = datasets_dir / "policies" / env
     policies.mkdir(parents=True, exist_ok=True)
     save_actor(tiny_expert(obs_dim, act_dim), policies / "expert.pt")
     torch.manual_seed(2)
     save_actor(SquashedGaussianActor(obs_dim, act_dim, 16, 2), policies / "medium.pt")
-    recipe = {"env": env, "env_id": env_id, "datasets": {
-        "expert": {"policy": f"policies/{env}/expert.pt", "episodes": TINY_EXPERT_EPISODES, "seed": 10},
-        "medium": {"policy": f"policies/{env}/medium.pt", "steps": TINY_STEPS, "seed": 20},
-        "random": {"policy": "random", "steps": TINY_STEPS, "seed": 30}}}
+    recipe = {
+        "env": env,
+        "env_id": env_id,
+        "datasets": {
+            "expert": {"policy": f"policies/{env}/expert.pt", "episodes": TINY_EXPERT_EPISODES, "seed": 10},
+            "medium": {"policy": f"policies/{env}/medium.pt", "steps": TINY_STEPS, "seed": 20},
+            "random": {"policy": "random", "steps": TINY_STEPS, "seed": 30},
+        },
+    }
     (policies / "idle").mkdir(exist_ok=True)
     for kind in ("expert", "medium"):
         (policies / "idle" / f"{kind}.pt").write_bytes((policies / f"{kind}.pt").read_bytes())
-    (policies / "idle" / "policies.json").write_text(json.dumps(
-        [{"name": kind, "file": f"{kind}.pt", "return": 0.0} for kind in ("expert", "medium")]))
+    (policies / "idle" / "policies.json").write_text(
+        json.dumps([{"name": kind, "file": f"{kind}.pt", "return": 0.0} for kind in ("expert", "medium")])
+    )
     (datasets_dir / "recipes").mkdir(exist_ok=True)
     path = datasets_dir / "recipes" / f"{env}.json"
     path.write_text(json.dumps(recipe))

@@ -27,8 +27,10 @@ def fit_smoke(name, data, run_dir, seed=0):
 
 @pytest.fixture(scope="module")
 def mixed_data(tiny_suite):
-    return {True: load_offline_data(get_task("hopper-mixed"), with_rewards=True),
-            False: load_offline_data(get_task("hopper-mixed"), with_rewards=False)}
+    return {
+        True: load_offline_data(get_task("hopper-mixed"), with_rewards=True),
+        False: load_offline_data(get_task("hopper-mixed"), with_rewards=False),
+    }
 
 
 @pytest.mark.parametrize("name", AGENTS)
@@ -55,9 +57,16 @@ def test_reference_agents_are_registered():
     assert not uses_true_reward(resolve_agent("bc"))
 
 
-@pytest.mark.parametrize("spec, message", [
-    ("bcc", "did you mean bc"), ("nosuchmodule:X", "cannot import"), ("examples/nothere.py:X", "does not exist"),
-    (f"{EXAMPLE}:Nope", "has no class"), ("offirl_bench.tasks:TaskSpec", "is not an agent")])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("bcc", "did you mean bc"),
+        ("nosuchmodule:X", "cannot import"),
+        ("examples/nothere.py:X", "does not exist"),
+        (f"{EXAMPLE}:Nope", "has no class"),
+        ("offirl_bench.tasks:TaskSpec", "is not an agent"),
+    ],
+)
 def test_bad_agent_specs(spec, message):
     with pytest.raises(UserError, match=message):
         resolve_agent(spec)
@@ -100,3 +109,22 @@ def test_oril_pu_risk_is_bounded_below_only_with_the_correction(non_negative, mi
         assert min(losses) >= 0
     else:
         assert losses[1] < losses[0] < 0 and losses[1] < -40
+
+
+@pytest.mark.parametrize("form", ["minus_cost", "gail", "airl"])
+def test_reward_forms_are_the_named_functions_of_the_cost(form, mixed_data, tmp_path):
+    import torch
+
+    from baselines.cost import absorbing_reward
+
+    agent = fit_smoke("oril", mixed_data[False], tmp_path)
+    agent.config.reward_form = form
+    obs = torch.as_tensor(mixed_data[False].exploratory.obs[:4])
+    action = torch.as_tensor(mixed_data[False].exploratory.action[:4])
+    c = agent.cost_net(obs, action).detach().double()
+    expected = {"minus_cost": -c, "gail": -torch.log(c), "airl": torch.log(1 - c) - torch.log(c)}[form]
+    reward = agent.reward({"obs": obs, "action": action, "done": torch.zeros(4)})
+    assert torch.allclose(reward.double(), expected, atol=1e-5)
+    assert absorbing_reward(0.5, form) == pytest.approx({"minus_cost": -0.5, "gail": np.log(2), "airl": 0.0}[form])
+    # the absorbing state is the worst a step can be: no visited pair's reward is below it
+    assert absorbing_reward(1.0, form) <= reward.min().item()

@@ -64,15 +64,18 @@ def test_existing_record_is_not_overwritten(tiny_suite, tmp_path, capsys):
     assert path.read_text() == before
 
 
-@pytest.mark.parametrize("args, message", [
-    (["eval", "--agent", "bc", "--task", "hoper-mixed"], "did you mean hopper-mixed"),
-    (["eval", "--agent", "bcc", "--task", "hopper-mixed"], "unknown agent"),
-    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "huge"], "unknown budget"),
-    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updatez=3"], "did you mean updates"),
-    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updates=many"], "expected int"),
-    (["eval", "--agent", "offirl_bench.tasks:TaskSpec", "--task", "hopper-mixed"], "is not an agent"),
-    (["leaderboard", "--results", "/nonexistent/results"], "no run records"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["eval", "--agent", "bc", "--task", "hoper-mixed"], "did you mean hopper-mixed"),
+        (["eval", "--agent", "bcc", "--task", "hopper-mixed"], "unknown agent"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "huge"], "unknown budget"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updatez=3"], "did you mean updates"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updates=many"], "expected int"),
+        (["eval", "--agent", "offirl_bench.tasks:TaskSpec", "--task", "hopper-mixed"], "is not an agent"),
+        (["leaderboard", "--results", "/nonexistent/results"], "no run records"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(tiny_suite, args, message, capsys):
     assert run_cli(*args) == 2
     err = capsys.readouterr().err.strip()
@@ -80,8 +83,8 @@ def test_bad_input_is_one_line_and_exit_2(tiny_suite, args, message, capsys):
 
 
 def test_unreadable_agent_checkpoint_is_one_line(tmp_path):
-    from offirl_bench.errors import UserError
     from baselines.bc import BC
+    from offirl_bench.errors import UserError
 
     bad = tmp_path / "agent.pt"
     bad.write_bytes(b"garbage")
@@ -103,8 +106,23 @@ def test_bc_resumes_from_its_checkpoint(tiny_suite, tmp_path):
 
 def test_leaderboard_is_rebuilt_from_records(tiny_suite, tmp_path):
     for task in ("hopper-mixed", "hopper-medium", "hopper-random"):
-        assert run_cli("eval", "--agent", "bc", "--task", task, "--budget", "smoke", "--seed", "0", "1",
-                       "--out", tmp_path / "results") == 0
+        assert (
+            run_cli(
+                "eval",
+                "--agent",
+                "bc",
+                "--task",
+                task,
+                "--budget",
+                "smoke",
+                "--seed",
+                "0",
+                "1",
+                "--out",
+                tmp_path / "results",
+            )
+            == 0
+        )
     assert run_cli("leaderboard", "--results", tmp_path / "results", "--out", tmp_path / "board") == 0
     text = (tmp_path / "board" / "LEADERBOARD.md").read_text()
     assert "bc@smoke" in text and "IQM" in text and "(n=2)" in text
@@ -113,8 +131,12 @@ def test_leaderboard_is_rebuilt_from_records(tiny_suite, tmp_path):
 
 
 def test_console_script_reports_errors_as_one_line():
-    result = subprocess.run([sys.executable, "-m", "offirl_bench.cli", "eval", "--agent", "bc", "--task", "nope"],
-                            capture_output=True, text=True, env={**os.environ})
+    result = subprocess.run(
+        [sys.executable, "-m", "offirl_bench.cli", "eval", "--agent", "bc", "--task", "nope"],
+        capture_output=True,
+        text=True,
+        env={**os.environ},
+    )
     assert result.returncode == 2
     assert result.stderr.strip().startswith("offirl-bench: error: unknown task 'nope'")
 
@@ -164,8 +186,10 @@ def test_unreadable_checkpoint_on_resume_is_one_line(tiny_suite, tmp_path, capsy
     run_dir = tmp_path / "hopper-medium" / "bc@smoke" / "seed-0"
     run_dir.mkdir(parents=True)
     (run_dir / "checkpoint.pt").write_bytes(b"truncated")
-    assert run_cli("eval", "--agent", "bc", "--task", "hopper-medium", "--budget", "smoke", "--resume",
-                   "--out", tmp_path) == 2
+    assert (
+        run_cli("eval", "--agent", "bc", "--task", "hopper-medium", "--budget", "smoke", "--resume", "--out", tmp_path)
+        == 2
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("offirl-bench: error: cannot read checkpoint")
 
@@ -175,9 +199,80 @@ def test_train_policy_stops_at_the_return_asked_for(tmp_path):
     from offirl_bench.behaviour import read_curve
 
     workdir = tmp_path / "sac"
-    args = ["datasets", "train-policy", "--env", "hopper", "--total-steps", "1200", "--start-steps", "400",
-            "--eval-every", "200", "--workdir", str(workdir), "--threads", "1"]
+    args = [
+        "datasets",
+        "train-policy",
+        "--env",
+        "hopper",
+        "--total-steps",
+        "1200",
+        "--start-steps",
+        "400",
+        "--eval-every",
+        "200",
+        "--workdir",
+        str(workdir),
+        "--threads",
+        "1",
+    ]
     assert main([*args, "--stop-at-return=-1e9"]) == 0
     assert [row["step"] for row in read_curve(workdir / "curve.csv")] == [200]
     assert main([*args, "--resume", "--stop-at-return", "1e9"]) == 0
     assert [row["step"] for row in read_curve(workdir / "curve.csv")] == [200, 400, 600, 800, 1000, 1200]
+
+
+SMALLEST = EXAMPLE.parent / "smallest_agent.py"
+
+
+def test_the_smallest_agent_gets_a_run_record(tiny_suite, tmp_path, capsys):
+    assert run_cli("eval", "--agent", f"{SMALLEST}:MeanExpertAction", "--task", "hopper-mixed", "--out", tmp_path) == 0
+    err = capsys.readouterr().err
+    assert err.count("has no Config") == 1 and "no save/load" in err
+    record = json.loads((tmp_path / "hopper-mixed" / "meanexpertaction" / "seed-0.json").read_text())
+    assert record["config"] == {} and len(record["final"]["returns"]) == 10
+
+
+def test_learning_curves_leave_the_final_policy_as_it_was(tiny_suite, tmp_path):
+    finals = {}
+    for every in ("10", "0"):
+        out = tmp_path / every
+        assert run_cli("eval", "--agent", "oril", "--task", "hopper-mixed", "--budget", "smoke", "--out", out,
+                       "--eval-every", every) == 0
+        finals[every] = json.loads((out / "hopper-mixed" / "oril@smoke" / "seed-0.json").read_text())
+    curve = finals["10"]["curve"]
+    assert [p["updates"] for p in curve] == [10, 20, 30]
+    assert {"mean_return", "normalized_score", "cost_saturation"} <= set(curve[0])
+    assert finals["10"]["best"] == max(curve, key=lambda p: p["normalized_score"])
+    assert curve[-1]["normalized_score"] == finals["10"]["final"]["normalized_score"]
+    assert finals["10"]["final"] == finals["0"]["final"]
+    assert finals["0"]["curve"] == [] and finals["0"]["best"] is None
+
+
+def test_one_set_takes_several_pairs(tiny_suite, tmp_path):
+    assert run_cli("eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "smoke", "--out", tmp_path,
+                   "--set", "hidden=8", "batch_size=16") == 0
+    assert (tmp_path / "hopper-mixed" / "bc@smoke+batch_size=16+hidden=8" / "seed-0.json").exists()
+
+
+def test_an_agent_that_exits_from_fit_does_not_end_the_run_with_0(tiny_suite, tmp_path, capsys):
+    agent = tmp_path / "quitter.py"
+    agent.write_text("import sys\nclass Quitter:\n    def fit(self, data, *, logger):\n        sys.exit(0)\n"
+                     "    def act(self, obs):\n        return obs[:, :3]\n")
+    assert run_cli("eval", "--agent", f"{agent}:Quitter", "--task", "hopper-mixed", "--out", tmp_path / "out") == 2
+    assert "sys.exit(0)" in capsys.readouterr().err
+    assert not list((tmp_path / "out").rglob("seed-*.json"))
+
+
+@pytest.mark.parametrize("args, message", [
+    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "lr=inf"], "finite"),
+    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updates=-1"], ">= 0"),
+    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--threads", "-1"], "--threads"),
+    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--seed", "-1"], "seed"),
+    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--eval-every", "-5"], "eval_every"),
+    (["sweep", "--tasks", "hopper-mixed"], "--agents"),
+])
+def test_bad_values_are_one_line_before_any_work(tiny_suite, args, message, capsys, tmp_path):
+    assert run_cli(*args, *(["--out", tmp_path] if args[0] == "eval" else [])) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not list(tmp_path.rglob("*.json"))

@@ -35,9 +35,16 @@ def test_budget_then_overrides():
     assert make_config(ToyConfig, "standard", ["limit=none"]).limit is None
 
 
-@pytest.mark.parametrize("override, message", [
-    ("step=3", "did you mean steps"), ("steps=3.5", "expected int"), ("flag=maybe", "expected bool"),
-    ("mode=quick", "choose from fast, exact"), ("steps", "key=value")])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("step=3", "did you mean steps"),
+        ("steps=3.5", "expected int"),
+        ("flag=maybe", "expected bool"),
+        ("mode=quick", "choose from fast, exact"),
+        ("steps", "key=value"),
+    ],
+)
 def test_bad_overrides_are_user_errors(override, message):
     with pytest.raises(UserError, match=message):
         make_config(ToyConfig, "standard", [override])
@@ -64,3 +71,55 @@ def test_run_labels_name_budget_and_changed_fields():
     assert run_label("cameron", "standard", {}) == "cameron"
     assert run_label("cameron", "standard", {"f_D": 0.0}) == "cameron+f_D=0"
     assert run_label("bc", "smoke", {"updates": 10, "lr": 0.5}) == "bc@smoke+lr=0.5+updates=10"
+
+
+@pytest.mark.parametrize("agent", ["bc", "combo", "oril", "tgr", "cameron"])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("lr=inf", "finite"),
+        ("lr=nan", "finite"),
+        ("updates=-1", "must be >= 0"),
+        ("batch_size=0", "must be >= 1"),
+        ("hidden=0", "must be >= 1"),
+        ("log_every=0", "must be >= 1"),
+    ],
+)
+def test_every_reference_config_checks_its_ranges_before_any_work(agent, override, message):
+    from offirl_bench.agents import resolve_agent
+
+    with pytest.raises(UserError, match=message):
+        make_config(resolve_agent(agent).Config, "standard", [override])
+
+
+@pytest.mark.parametrize(
+    "agent, override, message",
+    [
+        ("combo", "gamma=2", r"in \[0, 1\)"),
+        ("combo", "beta=nan", "finite"),
+        ("combo", "real_fraction=1.5", r"in \[0, 1\]"),
+        ("combo", "model_max_epochs=0", ">= 1"),
+        ("oril", "phi=-0.1", r"in \[0, 1\]"),
+        ("cameron", "eta=1", r"in \[0, 1\)"),
+    ],
+)
+def test_model_based_ranges(agent, override, message):
+    from offirl_bench.agents import resolve_agent
+
+    with pytest.raises(UserError, match=message):
+        make_config(resolve_agent(agent).Config, "standard", [override])
+
+
+def test_every_budget_of_every_reference_agent_is_within_its_ranges():
+    from offirl_bench.agents import registered_agents, resolve_agent
+
+    for name in registered_agents():
+        for budget in ("smoke", "standard", "paper"):
+            make_config(resolve_agent(name).Config, budget)
+
+
+def test_bookkeeping_fields_do_not_make_a_row():
+    from offirl_bench.agents import resolve_agent
+
+    config = make_config(resolve_agent("combo").Config, "standard", ["log_every=7", "eval_every=3", "lr=0.01"])
+    assert config_identity(config, "standard") == {"lr": 0.01}

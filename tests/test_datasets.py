@@ -5,8 +5,8 @@ import json
 import minari
 import numpy as np
 import pytest
-
 from conftest import TINY_EXPERT_EPISODES, TINY_STEPS, make_tiny_recipe
+
 from offirl_bench.data import ensure_datasets, load_offline_data, read_dataset
 from offirl_bench.dataset_builder import build_env_datasets, dataset_sha256, load_recipes
 from offirl_bench.errors import UserError
@@ -23,8 +23,17 @@ def test_built_datasets_are_minari_datasets_with_reference_scores(tiny_suite):
     assert minari.load_dataset("offirl/hopper/random-v0").total_steps >= TINY_STEPS
     manifest = json.loads((tiny_suite["datasets_dir"] / "manifest.json").read_text())
     entry = manifest["offirl/hopper/medium-v0"]
-    assert {"env_id", "kind", "episodes", "steps", "mean_return", "ref_min_score", "ref_max_score", "sha256",
-            "checkpoint"} <= set(entry)
+    assert {
+        "env_id",
+        "kind",
+        "episodes",
+        "steps",
+        "mean_return",
+        "ref_min_score",
+        "ref_max_score",
+        "sha256",
+        "checkpoint",
+    } <= set(entry)
     card = (tiny_suite["datasets_dir"] / "cards" / "hopper.md").read_text()
     assert "offirl/hopper/random-v0" in card and (tiny_suite["datasets_dir"] / "cards" / "hopper-returns.png").exists()
 
@@ -116,8 +125,13 @@ def test_reward_rule_no_reward_anywhere_unless_declared(tiny_suite):
     task = get_task("hopper-mixed")
     data = load_offline_data(task, with_rewards=False)
     assert data.expert.reward is None and data.exploratory.reward is None and not data.has_rewards
-    rewards = np.concatenate([np.asarray(e.rewards, dtype=np.float32) for i in task.datasets
-                              for e in minari.load_dataset(i).iterate_episodes()])
+    rewards = np.concatenate(
+        [
+            np.asarray(e.rewards, dtype=np.float32)
+            for i in task.datasets
+            for e in minari.load_dataset(i).iterate_episodes()
+        ]
+    )
     reward_values = set(np.round(rewards, 5))
     for array in _all_arrays(data):
         if array.ndim == 1 and array.dtype == np.float32 and len(array) > 50:

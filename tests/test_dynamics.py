@@ -11,8 +11,15 @@ import torch
 from baselines.dynamics import DynamicsConfig, DynamicsEnsemble, cached_dynamics, holdout_mse, train_dynamics
 from offirl_bench.data import Transitions
 
-SMALL = {"members": 3, "elites": 2, "hidden": 32, "layers": 3, "updates_per_epoch": 100, "max_epochs": 8,
-         "holdout": 200}
+SMALL = {
+    "members": 3,
+    "elites": 2,
+    "hidden": 32,
+    "layers": 3,
+    "updates_per_epoch": 100,
+    "max_epochs": 8,
+    "holdout": 200,
+}
 
 
 def linear_system(rows: int = 2000, seed: int = 0) -> Transitions:
@@ -23,17 +30,25 @@ def linear_system(rows: int = 2000, seed: int = 0) -> Transitions:
     a, b = rng.normal(size=(4, 4)) * 0.3, rng.normal(size=(2, 4))
     next_obs = (obs + 0.1 * (obs @ a + action @ b) + 0.001 * rng.normal(size=obs.shape)).astype(np.float32)
     zeros = np.zeros(rows)
-    return Transitions(obs=obs, action=action, next_obs=next_obs, terminated=zeros.astype(bool),
-                       truncated=zeros.astype(bool), timestep=zeros.astype(np.int64),
-                       episode_id=zeros.astype(np.int64), episode_starts=obs[:1])
+    return Transitions(
+        obs=obs,
+        action=action,
+        next_obs=next_obs,
+        terminated=zeros.astype(bool),
+        truncated=zeros.astype(bool),
+        timestep=zeros.astype(np.int64),
+        episode_id=zeros.astype(np.int64),
+        episode_starts=obs[:1],
+    )
 
 
 @pytest.mark.parametrize("precision", ["float32", "bfloat16"])
 def test_the_ensemble_learns_a_linear_system(precision):
     data = linear_system()
     delta_variance = float(np.var(data.next_obs - data.obs))
-    model, report = train_dynamics(data, DynamicsConfig(**SMALL, precision=precision), with_reward=False, seed=0,
-                                   device=torch.device("cpu"))
+    model, report = train_dynamics(
+        data, DynamicsConfig(**SMALL, precision=precision), with_reward=False, seed=0, device=torch.device("cpu")
+    )
     assert report["holdout_mse"] < 0.01 * delta_variance
     predicted = model.mean_step(torch.as_tensor(data.obs[:500]), torch.as_tensor(data.action[:500])).numpy()
     assert np.mean((predicted - data.next_obs[:500]) ** 2) < 0.01 * delta_variance
@@ -64,7 +79,9 @@ def test_a_trained_ensemble_is_cached_per_config(tmp_path, monkeypatch):
     config = DynamicsConfig(**{**SMALL, "max_epochs": 1, "updates_per_epoch": 5})
     first, report = cached_dynamics(data, "Hopper-v5", config, False, 0, cpu)
     again, cached_report = cached_dynamics(data, "Hopper-v5", config, False, 0, cpu)
-    _, other_report = cached_dynamics(data, "Hopper-v5", dataclasses.replace(config, precision="bfloat16"), False, 0, cpu)
+    _, other_report = cached_dynamics(
+        data, "Hopper-v5", dataclasses.replace(config, precision="bfloat16"), False, 0, cpu
+    )
     assert (report["cached"], cached_report["cached"], other_report["cached"]) == (False, True, False)
     obs, action = torch.as_tensor(data.obs), torch.as_tensor(data.action)
     assert torch.equal(first.mean_step(obs, action), again.mean_step(obs, action))

@@ -13,8 +13,20 @@ from offirl_bench.cli import main
 def test_train_pick_build_evaluate(empty_store, capsys):
     """The whole pipeline a maintainer runs, at a tiny size: SAC, picks, datasets, verify, runs, leaderboard."""
     workdir = empty_store / "sac"
-    args = ["datasets", "train-policy", "--env", "hopper", "--total-steps", "1200", "--start-steps", "400",
-            "--eval-every", "400", "--workdir", str(workdir)]
+    args = [
+        "datasets",
+        "train-policy",
+        "--env",
+        "hopper",
+        "--total-steps",
+        "1200",
+        "--start-steps",
+        "400",
+        "--eval-every",
+        "400",
+        "--workdir",
+        str(workdir),
+    ]
     assert main(args) == 0
     longer = [*args[:5], "2000", *args[6:], "--resume"]
     assert main(longer) == 0
@@ -30,10 +42,25 @@ def test_train_pick_build_evaluate(empty_store, capsys):
     assert main(["datasets", "build", "--env", "hopper"]) == 0
     assert main(["datasets", "verify"]) == 0
     assert {"offirl/hopper/expert-v0", "offirl/hopper/medium-v0", "offirl/hopper/random-v0"} <= set(
-        minari.list_local_datasets())
+        minari.list_local_datasets()
+    )
     for agent in ("bc", "combo", "oril", "tgr", "cameron"):
-        assert main(["eval", "--agent", agent, "--task", "hopper-mixed", "--budget", "smoke",
-                     "--out", str(empty_store / "results")]) == 0
+        assert (
+            main(
+                [
+                    "eval",
+                    "--agent",
+                    agent,
+                    "--task",
+                    "hopper-mixed",
+                    "--budget",
+                    "smoke",
+                    "--out",
+                    str(empty_store / "results"),
+                ]
+            )
+            == 0
+        )
     assert main(["leaderboard", "--results", str(empty_store / "results"), "--out", str(empty_store / "board")]) == 0
     board = (empty_store / "board" / "LEADERBOARD.md").read_text()
     assert "combo@smoke †" in board and "Learned reward quality" in board

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, episode_returns, evaluate, normalized_score
 
 
@@ -12,7 +13,7 @@ def zero_policy(obs):
 
 def test_every_episode_runs_to_its_end_in_seed_order():
     seeds = [5, 6, 7, 8, 9]
-    returns, lengths = episode_returns(zero_policy, "Hopper-v5", {}, seeds, num_envs=2)
+    returns, lengths, _ = episode_returns(zero_policy, "Hopper-v5", {}, seeds, num_envs=2)
     one_by_one = [episode_returns(zero_policy, "Hopper-v5", {}, [s], num_envs=1) for s in seeds]
     assert np.allclose(returns, [r[0][0] for r in one_by_one])
     assert list(lengths) == [r[1][0] for r in one_by_one]
@@ -48,3 +49,24 @@ def test_ensemble_linear_equals_separate_layers_and_log_prob_matches_sample():
     action, log_prob = actor.sample(obs)
     assert torch.allclose(actor.log_prob(obs, action), log_prob, atol=1e-3)
     assert action.abs().max() <= 1
+
+
+@pytest.mark.parametrize("bad_act, message", [
+    (lambda obs: np.zeros((len(obs), 3)).tolist(), "returned a list"),
+    (lambda obs: np.zeros((len(obs), 2)), "returned shape"),
+    (lambda obs: np.full((len(obs), 3), np.nan), "non-finite"),
+    (lambda obs: np.full((len(obs), 3), np.inf), "non-finite"),
+])
+def test_what_act_returns_is_checked_at_the_first_call(bad_act, message):
+    with pytest.raises(UserError, match=message):
+        evaluate(bad_act, "Hopper-v5", {}, EvalProtocol(episodes=2, num_envs=2))
+
+
+def test_cost_saturation_is_the_share_of_visited_pairs_above_the_threshold():
+    protocol = EvalProtocol(episodes=2, first_seed=3, num_envs=2)
+    result = evaluate(zero_policy, "Hopper-v5", {}, protocol, cost_fn=lambda obs, act: np.where(obs[:, 0] > 1.25, 1.0, 0.5))
+    returns, lengths, costs = episode_returns(zero_policy, "Hopper-v5", {}, protocol.seeds(), 2,
+                                              lambda obs, act: obs[:, 0])
+    assert len(costs) == sum(lengths)
+    assert result["cost_saturation"] == pytest.approx(np.mean(costs > 1.25))
+    assert result["mean_cost"] == pytest.approx(np.mean(np.where(costs > 1.25, 1.0, 0.5)))

@@ -15,23 +15,26 @@ from baselines.idle import IdleConfig, idle_batch, make_idle
 
 A, B, K, SA, SE = 0.8, 0.5, -0.4, 0.3, 0.3
 C = A + B * K
-Q = B ** 2 * SA ** 2 + SE ** 2
+Q = B**2 * SA**2 + SE**2
+
+
+def as_tensor(x):
+    return torch.as_tensor(x, dtype=torch.float32)
 
 
 def linear_gaussian_data(n: int, rng) -> dict[str, torch.Tensor]:
     s = rng.normal(size=(n, 1))
     a = K * s + SA * rng.normal(size=(n, 1))
     s_next = A * s + B * a + SE * rng.normal(size=(n, 1))
-    as_tensor = lambda x: torch.as_tensor(x, dtype=torch.float32)
     return {"obs": as_tensor(s), "action": as_tensor(a), "next_obs": as_tensor(s_next), "done": torch.zeros(n)}
 
 
 def true_log_ratio(s: np.ndarray, s_plus: np.ndarray, g: float, terms: int = 60) -> np.ndarray:
     density = np.zeros_like(s)
     for k in range(1, terms + 1):
-        var = Q * (1 - C ** (2 * k)) / (1 - C ** 2)
-        density += (1 - g) * g ** (k - 1) * np.exp(-(s_plus - C ** k * s) ** 2 / (2 * var)) / np.sqrt(2 * np.pi * var)
-    marginal = np.exp(-s_plus ** 2 / 2) / np.sqrt(2 * np.pi)
+        var = Q * (1 - C ** (2 * k)) / (1 - C**2)
+        density += (1 - g) * g ** (k - 1) * np.exp(-((s_plus - C**k * s) ** 2) / (2 * var)) / np.sqrt(2 * np.pi * var)
+    marginal = np.exp(-(s_plus**2) / 2) / np.sqrt(2 * np.pi)
     return np.log(density) - np.log(marginal)
 
 
@@ -41,7 +44,7 @@ def behaviour_policy(generator):
 
 def true_occupancy_samples(s0: float, n: int, rng, g: float) -> np.ndarray:
     k = rng.geometric(1 - g, size=n)
-    return C ** k * s0 + np.sqrt(Q * (1 - C ** (2 * k)) / (1 - C ** 2)) * rng.normal(size=n)
+    return C**k * s0 + np.sqrt(Q * (1 - C ** (2 * k)) / (1 - C**2)) * rng.normal(size=n)
 
 
 def trained_idle(g: float, generator_loss: str, updates: int = 4000):
@@ -57,7 +60,6 @@ def trained_idle(g: float, generator_loss: str, updates: int = 4000):
 
 def ratio_correlation(idle, g: float, rng) -> float:
     s, s_plus = rng.normal(size=(4000, 1)), rng.normal(size=(4000, 1))
-    as_tensor = lambda x: torch.as_tensor(x, dtype=torch.float32)
     with torch.no_grad():
         predicted = idle.log_ratio(as_tensor(s), as_tensor(s_plus), as_tensor(K * s_plus)).numpy()
     return np.corrcoef(predicted, true_log_ratio(s, s_plus, g).reshape(-1))[0, 1]
@@ -94,8 +96,26 @@ def test_idle_mmd_command_writes_its_csv_and_figure(tiny_suite, tmp_path):
 
     from offirl_bench.cli import main
 
-    assert main(["idle-mmd", "--task", "hopper-mixed", "--discount", "0.9", "--updates", "20", "--eval-every", "10",
-                 "--starts", "15", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "idle-mmd",
+                "--task",
+                "hopper-mixed",
+                "--discount",
+                "0.9",
+                "--updates",
+                "20",
+                "--eval-every",
+                "10",
+                "--starts",
+                "15",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     with (tmp_path / "hopper-mixed.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert {"policy", "policy_return", "discount", "updates", "mmd", "reference_mmd"} <= set(rows[0])

@@ -9,9 +9,19 @@ from offirl_bench.results import REQUIRED_KEYS, record_path, write_record
 def write_run(results, label, task, seed, score, uses_true_reward=False):
     """A run record with every required key; only the fields the leaderboard reads carry meaning."""
     record = {key: None for key in REQUIRED_KEYS}
-    record.update(agent=label.split("+")[0], label=label, task=task, seed=seed, budget="standard", config={},
-                  uses_true_reward=uses_true_reward, datasets={}, versions={}, wall_s=1.0,
-                  final={"normalized_score": score, "returns": [score]})
+    record.update(
+        agent=label.split("+")[0],
+        label=label,
+        task=task,
+        seed=seed,
+        budget="standard",
+        config={},
+        uses_true_reward=uses_true_reward,
+        datasets={},
+        versions={},
+        wall_s=1.0,
+        final={"normalized_score": score, "returns": [score]},
+    )
     write_record(record_path(results, task, label, seed), record)
 
 
@@ -23,7 +33,7 @@ def test_ablation_rows_get_their_own_section_and_figure(tmp_path):
         write_run(results, "cameron", "hopper-medium", seed, 40.0)
         write_run(results, "combo", "hopper-mixed", seed, 25.0, uses_true_reward=True)
     text = build_leaderboard(results, tmp_path / "board").read_text()
-    ablation = text[text.index("## Ablation"):]
+    ablation = text[text.index("## Ablation") :]
     assert "| cameron | 12.0 ± 1.6 (n=3) |" in ablation
     assert "| cameron+f_D=0 | 6.0 ± 1.6 (n=3) |" in ablation
     assert "hopper-medium" not in ablation and "combo" not in ablation
@@ -63,7 +73,7 @@ def test_intervals_are_the_same_on_every_regeneration(tmp_path):
 def test_a_rows_interval_does_not_depend_on_the_other_rows(tmp_path):
     results = tmp_path / "results"
     for seed in range(10):
-        write_run(results, "oril", "hopper-mixed", seed, 7.3 * seed ** 1.5)
+        write_run(results, "oril", "hopper-mixed", seed, 7.3 * seed**1.5)
     alone = build_leaderboard(results, tmp_path / "alone").read_text()
     for seed in range(10):
         write_run(results, "bc", "hopper-mixed", seed, 50.0 + 3.1 * seed)

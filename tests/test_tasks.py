@@ -23,8 +23,11 @@ def test_typo_suggests_the_close_name():
 
 def test_register_and_refuse_duplicates(monkeypatch):
     monkeypatch.setattr(task_module, "_REGISTRY", dict(task_module._REGISTRY))
-    spec = register_task(TaskSpec(id="toy-task", env_id="Hopper-v5", expert_dataset="a/b/expert-v0",
-                                  exploratory_datasets=("a/b/random-v0",)))
+    spec = register_task(
+        TaskSpec(
+            id="toy-task", env_id="Hopper-v5", expert_dataset="a/b/expert-v0", exploratory_datasets=("a/b/random-v0",)
+        )
+    )
     assert get_task("toy-task") is spec
     with pytest.raises(UserError, match="already registered"):
         register_task(spec)
@@ -33,10 +36,13 @@ def test_register_and_refuse_duplicates(monkeypatch):
 def test_plugin_tasks_come_from_entry_points(monkeypatch):
     class FakeEntry:
         def load(self):
-            return [TaskSpec(id="plugin-task", env_id="Hopper-v5", expert_dataset="p/q/expert-v0",
-                             exploratory_datasets=())]
+            return [
+                TaskSpec(id="plugin-task", env_id="Hopper-v5", expert_dataset="p/q/expert-v0", exploratory_datasets=())
+            ]
 
     monkeypatch.setattr(task_module, "_REGISTRY", dict(task_module._REGISTRY))
     monkeypatch.setattr(task_module, "_plugins_loaded", False)
-    monkeypatch.setattr(task_module, "entry_points", lambda group: [FakeEntry()] if group == "offirl_bench.tasks" else [])
+    monkeypatch.setattr(
+        task_module, "entry_points", lambda group: [FakeEntry()] if group == "offirl_bench.tasks" else []
+    )
     assert "plugin-task" in registered_tasks()

@@ -33,8 +33,10 @@ def test_rule_matches_random_episodes(env_id, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("dataset_id", [f"offirl/{e}/{k}-v0" for e in ("hopper", "halfcheetah", "ant")
-                                        for k in ("expert", "medium", "random")])
+@pytest.mark.parametrize(
+    "dataset_id",
+    [f"offirl/{e}/{k}-v0" for e in ("hopper", "halfcheetah", "ant") for k in ("expert", "medium", "random")],
+)
 def test_rule_matches_the_full_datasets(dataset_id, monkeypatch):
     """On the suite's own datasets in a Minari store named by ``OFFIRL_BENCH_FULL_STORE`` (skipped where not built)."""
     store = os.environ.get("OFFIRL_BENCH_FULL_STORE")
