@@ -127,7 +127,7 @@ CASES = {  # name: (the step's maker, the precision of its matrix products)
 }
 
 
-def run_benchmarks(repeats: int = 5) -> list[dict]:
+def run_benchmarks(repeats: int = 5, only: list[str] | None = None) -> list[dict]:
     """Measure every case; returns one row each with the median rate and the matmul-bound rate.
 
     A bfloat16 case's limit takes all its products at the bfloat16 rate (its
@@ -136,6 +136,8 @@ def run_benchmarks(repeats: int = 5) -> list[dict]:
     peaks = {name: matmul_gflops(dtype=getattr(torch, name)) for name in ("float32", "bfloat16")}
     rows = []
     for name, (make, precision) in CASES.items():
+        if only and not any(text in name for text in only):
+            continue
         step = make()
         flops = flops_of(step)
         rows.append(
@@ -156,15 +158,17 @@ def register(commands) -> None:
     p = commands.add_parser("bench", help="measure update rates beside the matrix-multiply limit")
     p.add_argument("--repeats", type=int, default=5, help="timed blocks per case (the median is reported)")
     p.add_argument("--out", type=Path, help="also write the rows as JSON")
+    p.add_argument("--only", metavar="TEXT", nargs="+", help="only the cases whose name contains one of these texts")
     add_threads_option(p)
     p.set_defaults(func=_cmd)
 
 
 def _cmd(args) -> None:
     set_threads(args)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads (--threads {args.threads})")
     rows = []
-    for row in run_benchmarks(repeats=args.repeats):
+    for row in run_benchmarks(repeats=args.repeats, only=args.only):
+        row["threads"] = torch.get_num_threads()
         rows.append(row)
         print(
             f"{row['case']:<58} {row['updates_per_s']:8.1f} updates/s   matmul limit "

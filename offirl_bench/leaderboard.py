@@ -7,15 +7,15 @@ bootstrap interval, computed with rliable (Agarwal et al. 2021).
 
 from __future__ import annotations
 
-import os
 from collections import defaultdict
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
+from offirl_bench.config import BOOKKEEPING_FIELDS
 from offirl_bench.errors import UserError
-from offirl_bench.results import read_records
+from offirl_bench.results import read_records, write_file_atomically
 
 TRUE_REWARD_MARK = "†"
 BOOTSTRAP_REPS = 2000
@@ -23,11 +23,41 @@ ABLATION_FIELDS = ("f_D", "f_A", "f_B")
 
 
 def group_runs(records: list[dict]) -> dict[str, dict[str, list[dict]]]:
-    """Run records by row label, then by task."""
-    rows: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    """Run records by row, then by task. A row is a label whose runs share one resolved config: runs under one
+    label whose configs differ (say, made before and after a budget changed) become rows of their own, named
+    ``label [config k]``, and are never averaged together."""
+    by_label: dict[str, list[dict]] = defaultdict(list)
     for record in records:
-        rows[record.get("label", record["agent"])][record["task"]].append(record)
-    return {label: dict(tasks) for label, tasks in sorted(rows.items())}
+        by_label[record.get("label", record["agent"])].append(record)
+    rows: dict[str, dict[str, list[dict]]] = {}
+    for label, runs in sorted(by_label.items()):
+        groups = config_groups(runs)
+        for k, group in enumerate(groups, start=1):
+            name = label if len(groups) == 1 else f"{label} [config {k}]"
+            rows[name] = defaultdict(list)
+            for record in group:
+                rows[name][record["task"]].append(record)
+            rows[name] = dict(rows[name])
+    return rows
+
+
+def config_groups(runs: list[dict]) -> list[list[dict]]:
+    """Runs split by resolved config (bookkeeping fields aside; a field one record lacks, because it was added
+    to the config after that record was made, is not compared), in order of first appearance."""
+    groups: list[list[dict]] = []
+    for record in runs:
+        for group in groups:
+            if _same_config(group[0]["config"], record["config"]):
+                group.append(record)
+                break
+        else:
+            groups.append([record])
+    return groups
+
+
+def _same_config(a: dict, b: dict) -> bool:
+    shared = (set(a) & set(b)) - set(BOOKKEEPING_FIELDS)
+    return all(a[k] == b[k] for k in shared)
 
 
 def score_matrix(runs_by_task: dict[str, list[dict]], tasks: list[str]) -> np.ndarray | None:
@@ -175,7 +205,7 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
                 *aggregate_table(aggregate(matrices), rows),
                 "",
             ]
-        plot_box(env_scores(rows, tasks), env, figures / f"box-{env}.png")
+        plot_box(_displayed(env_scores(rows, tasks), rows), env, figures / f"box-{env}.png")
         lines += [f"![{env} scores](figures/box-{env}.png)", ""]
     lines += _overall_section(rows, envs, figures)
     quality = quality_table(rows, sorted({r["task"] for r in records}))
@@ -190,11 +220,8 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
             "",
         ]
     lines += _ablation_section(rows, figures)
-    path = Path(out_dir) / "LEADERBOARD.md"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
-    return path
+    lines += _curves_section(rows, figures)
+    return write_file_atomically(Path(out_dir) / "LEADERBOARD.md", "\n".join(lines) + "\n")
 
 
 def _header(records: list[dict]) -> list[str]:
@@ -216,8 +243,8 @@ def _overall_section(rows: dict, envs: dict[str, list[str]], figures: Path) -> l
     if not matrices:
         return []
     stats = aggregate(matrices)
-    plot_aggregates(stats, figures / "aggregate.png")
-    plot_profiles(matrices, figures / "profiles.png")
+    plot_aggregates(_displayed(stats, rows), figures / "aggregate.png")
+    plot_profiles(_displayed(matrices, rows), figures / "profiles.png")
     return [
         "## Overall",
         "",
@@ -241,7 +268,7 @@ def _ablation_section(rows: dict, figures: Path) -> list[str]:
     shown = {
         label: {t: runs[t] for t in tasks if t in runs} for label, runs in rows.items() if label.split("+")[0] in bases
     }
-    plot_ablation(shown, figures / "ablation.png")
+    plot_ablation(_displayed(shown, rows), figures / "ablation.png")
     return [
         "## Ablation of the future-state sources",
         "",
@@ -253,6 +280,11 @@ def _ablation_section(rows: dict, figures: Path) -> list[str]:
         "![ablation](figures/ablation.png)",
         "",
     ]
+
+
+def _displayed(by_label: dict, rows: dict) -> dict:
+    """The same values keyed by each row's displayed name (with the true-reward mark), for figures."""
+    return {row_name(label, rows[label]): value for label, value in by_label.items()}
 
 
 def _pyplot():
@@ -321,7 +353,8 @@ def plot_profiles(matrices: dict[str, np.ndarray], path: Path, seed: int = 0) ->
         xlabel="normalised score (τ)",
         ylabel="fraction of runs > τ",
     )
-    ax.legend(list(matrices), fontsize=8)
+    # one line per row, each followed by its band: label the lines, not the first artists drawn
+    ax.legend(ax.get_lines()[: len(matrices)], list(matrices), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -352,6 +385,75 @@ def plot_ablation(rows: dict, path: Path) -> None:
                 ax.plot([t + k * width] * len(scores), scores, "k.", markersize=6)
     ax.set_xticks(np.arange(len(tasks)) + 0.4 - width / 2, tasks)
     ax.set(ylabel="normalised score")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _curves_section(rows: dict, figures: Path) -> list[str]:
+    """Learning curves per task, and the best-of-run table (the optimistic oracle protocol), for runs with curves."""
+    with_curves = {
+        label: {t: [r for r in runs if r.get("curve")] for t, runs in tasks.items()} for label, tasks in rows.items()
+    }
+    tasks = sorted({t for by_task in with_curves.values() for t, runs in by_task.items() if runs})
+    if not tasks:
+        return []
+    lines = [
+        "## Learning curves",
+        "",
+        "The suite evaluates each run's current policy every `eval_every` learner updates under the task's "
+        "protocol; lines are the mean over seeds with a 95% t-interval.",
+        "",
+    ]
+    for task in tasks:
+        curves = {label: by_task[task] for label, by_task in with_curves.items() if by_task.get(task)}
+        path = figures / f"curve-{task}.png"
+        plot_curves(_displayed(curves, rows), task, path)
+        lines += [f"![{task} learning curves](figures/{path.name})", ""]
+    lines += [
+        "### Best policy of each run (optimistic: oracle selection)",
+        "",
+        "The best curve point of each run, picked by looking at the real environment: the paper's "
+        '"best policy" protocol. It overstates what an offline method can deliver; the tables above score '
+        "the final policy.",
+        "",
+        "| agent | " + " | ".join(tasks) + " |",
+        "|---|" + "---|" * len(tasks),
+    ]
+    for label, by_task in with_curves.items():
+        cells = []
+        for task in tasks:
+            best = [r["best"]["normalized_score"] for r in by_task.get(task, []) if r.get("best")]
+            cells.append(f"{np.mean(best):.1f} ± {np.std(best):.1f} (n={len(best)})" if best else "–")
+        if any(cell != "–" for cell in cells):
+            lines.append(f"| {row_name(label, rows[label])} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def curve_band(runs: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Updates, mean score and the 95% t-interval over the runs, at the update counts every run has."""
+    from scipy import stats
+
+    points = [{p["updates"]: p["normalized_score"] for p in r["curve"]} for r in runs]
+    updates = np.array(sorted(set.intersection(*(set(p) for p in points))))
+    scores = np.array([[p[u] for u in updates] for p in points])
+    mean = scores.mean(0)
+    if len(runs) < 2:
+        return updates, mean, mean, mean
+    half = stats.t.ppf(0.975, len(runs) - 1) * scores.std(0, ddof=1) / np.sqrt(len(runs))
+    return updates, mean, mean - half, mean + half
+
+
+def plot_curves(curves: dict[str, list[dict]], task: str, path: Path) -> None:
+    """Normalised score against learner updates, one line (mean) and band (95% interval) per row."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for k, (label, runs) in enumerate(curves.items()):
+        updates, mean, low, high = curve_band(runs)
+        ax.plot(updates, mean, color=f"C{k}", label=f"{label} (n={len(runs)})")
+        ax.fill_between(updates, low, high, color=f"C{k}", alpha=0.2)
+    ax.set(xlabel="learner updates", ylabel="normalised score", title=task)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
+import re
 import subprocess
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+
+from offirl_bench.errors import UserError
 
 SCHEMA_VERSION = 1
 DEFAULT_RESULTS_DIR = Path("runs") / "results"
@@ -32,7 +36,15 @@ REQUIRED_KEYS = (
 def run_label(agent: str, budget: str, identity: dict) -> str:
     """The folder name of a run's row: the agent, its budget unless standard, and any changed config fields."""
     label = agent if budget == "standard" else f"{agent}@{budget}"
-    return label + "".join(f"+{k}={v:g}" if isinstance(v, float) else f"+{k}={v}" for k, v in sorted(identity.items()))
+    label += "".join(f"+{k}={v:g}" if isinstance(v, float) else f"+{k}={v}" for k, v in sorted(identity.items()))
+    return path_safe(label)
+
+
+def path_safe(name: str) -> str:
+    """``name`` with every character that could leave a folder or break a Markdown table replaced by ``_``
+    (letters, digits and ``. _ - + = @`` stay; ``..`` never does)."""
+    safe = re.sub(r"[^A-Za-z0-9._\-+=@]", "_", name)
+    return re.sub(r"\.\.+", "_", safe).lstrip(".") or "_"
 
 
 def record_path(out_dir: Path, task: str, label: str, seed: int) -> Path:
@@ -81,7 +93,31 @@ def package_versions() -> dict:
         except PackageNotFoundError:
             versions[name] = None
     versions["git_commit"] = git_commit()
+    if versions["git_commit"] and versions["git_commit"].endswith("+dirty"):
+        versions["git_diff_sha256"] = git_diff_sha256()
     return versions
+
+
+def git_diff_sha256() -> str | None:
+    """SHA-256 of ``git diff HEAD`` of the suite's checkout: which uncommitted code made a run."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        diff = subprocess.run(["git", "diff", "HEAD"], cwd=root, capture_output=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return hashlib.sha256(diff).hexdigest()
+
+
+def check_publishable(out_dir: Path) -> None:
+    """Refuse to write into the published results (``leaderboard/results``) from a checkout with uncommitted
+    changes: a published record must name the commit that made it."""
+    published = (Path.cwd() / LEADERBOARD_RESULTS_DIR).resolve()
+    target = Path(out_dir).resolve()
+    if (target == published or published in target.parents) and (git_commit() or "").endswith("+dirty"):
+        raise UserError(
+            f"{out_dir} holds the published runs and this checkout has uncommitted changes; "
+            "commit them first (or pick another --out)"
+        )
 
 
 def git_commit() -> str | None:

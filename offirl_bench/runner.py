@@ -14,7 +14,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from offirl_bench.agents import config_class, has_cost, make_agent, resolve_agent, uses_true_reward, what_it_lacks
+from offirl_bench.agents import (
+    config_class,
+    has_cost,
+    make_agent,
+    registered_agents,
+    resolve_agent,
+    uses_true_reward,
+    what_it_lacks,
+)
 from offirl_bench.config import config_identity, make_config
 from offirl_bench.data import dataset_checksums, load_offline_data, task_reference_scores
 from offirl_bench.errors import UserError
@@ -24,7 +32,9 @@ from offirl_bench.nn import resolve_device
 from offirl_bench.results import (
     DEFAULT_RESULTS_DIR,
     SCHEMA_VERSION,
+    check_publishable,
     package_versions,
+    path_safe,
     record_path,
     run_label,
     write_record,
@@ -86,6 +96,7 @@ def plan(request: RunRequest) -> RunPlan:
 def run(request: RunRequest) -> tuple[Path, dict]:
     """Train and evaluate one agent on one task with one seed; returns the record's path and the record."""
     planned = plan(request)
+    check_publishable(request.out_dir)
     task, agent_cls, config, label, path = planned.task, planned.agent_cls, planned.config, planned.label, planned.path
     if path.exists() and not request.overwrite:
         if not request.resume:
@@ -192,8 +203,15 @@ def isolated_rng():
 
 
 def agent_name(spec: str) -> str:
-    """A short name for an agent spec: the entry-point name, or the class name of a path."""
-    return spec.rpartition(":")[2].lower() if ":" in spec else spec
+    """A short name for an agent spec: the entry-point name, or the class name of a path (with its file or
+    module's name in front when a registered agent has that name, so that the two never share a row)."""
+    if ":" not in spec:
+        return spec
+    target, _, class_name = spec.rpartition(":")
+    name = class_name.lower()
+    if name in registered_agents():
+        name = f"{Path(target).stem if target.endswith('.py') else target}.{class_name}".lower()
+    return path_safe(name)
 
 
 def _say(request: RunRequest, line: str) -> None:

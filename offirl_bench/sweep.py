@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from offirl_bench.errors import UserError
-from offirl_bench.results import write_file_atomically
+from offirl_bench.results import check_publishable, write_file_atomically
 
 FORWARDED_ENV = ("MINARI_DATASETS_PATH", "OFFIRL_BENCH_DATASETS_DIR", "OFFIRL_BENCH_CACHE")
 """Environment variables a run needs on whichever machine it runs (where the datasets and caches are)."""
@@ -165,6 +165,7 @@ def run_sweep(
     """Run every run of the grid whose record is missing; returns the outcomes (see the module's docstring)."""
     if workers < 1 or threads < 1:
         raise UserError("--workers and --threads must be at least 1")
+    check_publishable(out_dir)
     records = {run: record_of(run, out_dir) for run in runs}
     report = SweepReport()
     outcomes = {run: RunOutcome(run, "skipped", "record exists") for run in runs if records[run].exists()}

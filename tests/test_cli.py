@@ -236,8 +236,22 @@ def test_learning_curves_leave_the_final_policy_as_it_was(tiny_suite, tmp_path):
     finals = {}
     for every in ("10", "0"):
         out = tmp_path / every
-        assert run_cli("eval", "--agent", "oril", "--task", "hopper-mixed", "--budget", "smoke", "--out", out,
-                       "--eval-every", every) == 0
+        assert (
+            run_cli(
+                "eval",
+                "--agent",
+                "oril",
+                "--task",
+                "hopper-mixed",
+                "--budget",
+                "smoke",
+                "--out",
+                out,
+                "--eval-every",
+                every,
+            )
+            == 0
+        )
         finals[every] = json.loads((out / "hopper-mixed" / "oril@smoke" / "seed-0.json").read_text())
     curve = finals["10"]["curve"]
     assert [p["updates"] for p in curve] == [10, 20, 30]
@@ -249,30 +263,65 @@ def test_learning_curves_leave_the_final_policy_as_it_was(tiny_suite, tmp_path):
 
 
 def test_one_set_takes_several_pairs(tiny_suite, tmp_path):
-    assert run_cli("eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "smoke", "--out", tmp_path,
-                   "--set", "hidden=8", "batch_size=16") == 0
+    assert (
+        run_cli(
+            "eval",
+            "--agent",
+            "bc",
+            "--task",
+            "hopper-mixed",
+            "--budget",
+            "smoke",
+            "--out",
+            tmp_path,
+            "--set",
+            "hidden=8",
+            "batch_size=16",
+        )
+        == 0
+    )
     assert (tmp_path / "hopper-mixed" / "bc@smoke+batch_size=16+hidden=8" / "seed-0.json").exists()
 
 
 def test_an_agent_that_exits_from_fit_does_not_end_the_run_with_0(tiny_suite, tmp_path, capsys):
     agent = tmp_path / "quitter.py"
-    agent.write_text("import sys\nclass Quitter:\n    def fit(self, data, *, logger):\n        sys.exit(0)\n"
-                     "    def act(self, obs):\n        return obs[:, :3]\n")
+    agent.write_text(
+        "import sys\nclass Quitter:\n    def fit(self, data, *, logger):\n        sys.exit(0)\n"
+        "    def act(self, obs):\n        return obs[:, :3]\n"
+    )
     assert run_cli("eval", "--agent", f"{agent}:Quitter", "--task", "hopper-mixed", "--out", tmp_path / "out") == 2
     assert "sys.exit(0)" in capsys.readouterr().err
     assert not list((tmp_path / "out").rglob("seed-*.json"))
 
 
-@pytest.mark.parametrize("args, message", [
-    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "lr=inf"], "finite"),
-    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updates=-1"], ">= 0"),
-    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--threads", "-1"], "--threads"),
-    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--seed", "-1"], "seed"),
-    (["eval", "--agent", "bc", "--task", "hopper-mixed", "--eval-every", "-5"], "eval_every"),
-    (["sweep", "--tasks", "hopper-mixed"], "--agents"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "lr=inf"], "finite"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "updates=-1"], ">= 0"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--threads", "-1"], "--threads"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--seed", "-1"], "seed"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--eval-every", "-5"], "eval_every"),
+        (["sweep", "--tasks", "hopper-mixed"], "--agents"),
+    ],
+)
 def test_bad_values_are_one_line_before_any_work(tiny_suite, args, message, capsys, tmp_path):
     assert run_cli(*args, *(["--out", tmp_path] if args[0] == "eval" else [])) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
     assert not list(tmp_path.rglob("*.json"))
+
+
+def test_names_users_give_stay_inside_the_results_folder_and_out_of_reference_rows(tiny_suite, tmp_path):
+    from offirl_bench.results import run_label
+    from offirl_bench.runner import agent_name
+
+    assert "/" not in run_label("combo", "standard", {"mode": "../../.."}) and ".." not in run_label(
+        "combo", "standard", {"mode": "../../.."}
+    )
+    assert "|" not in run_label("x", "smoke", {"name": "a|b\nc"})
+    assert agent_name("my_agents.py:BC") == "my_agents.bc" and agent_name("bc") == "bc"
+    user_bc = tmp_path / "my_agents.py"
+    user_bc.write_text((EXAMPLE.parent / "smallest_agent.py").read_text().replace("MeanExpertAction", "BC"))
+    assert run_cli("eval", "--agent", f"{user_bc}:BC", "--task", "hopper-mixed", "--out", tmp_path / "out") == 0
+    assert (tmp_path / "out" / "hopper-mixed" / "my_agents.bc" / "seed-0.json").exists()

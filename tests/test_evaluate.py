@@ -51,12 +51,15 @@ def test_ensemble_linear_equals_separate_layers_and_log_prob_matches_sample():
     assert action.abs().max() <= 1
 
 
-@pytest.mark.parametrize("bad_act, message", [
-    (lambda obs: np.zeros((len(obs), 3)).tolist(), "returned a list"),
-    (lambda obs: np.zeros((len(obs), 2)), "returned shape"),
-    (lambda obs: np.full((len(obs), 3), np.nan), "non-finite"),
-    (lambda obs: np.full((len(obs), 3), np.inf), "non-finite"),
-])
+@pytest.mark.parametrize(
+    "bad_act, message",
+    [
+        (lambda obs: np.zeros((len(obs), 3)).tolist(), "returned a list"),
+        (lambda obs: np.zeros((len(obs), 2)), "returned shape"),
+        (lambda obs: np.full((len(obs), 3), np.nan), "non-finite"),
+        (lambda obs: np.full((len(obs), 3), np.inf), "non-finite"),
+    ],
+)
 def test_what_act_returns_is_checked_at_the_first_call(bad_act, message):
     with pytest.raises(UserError, match=message):
         evaluate(bad_act, "Hopper-v5", {}, EvalProtocol(episodes=2, num_envs=2))
@@ -64,9 +67,12 @@ def test_what_act_returns_is_checked_at_the_first_call(bad_act, message):
 
 def test_cost_saturation_is_the_share_of_visited_pairs_above_the_threshold():
     protocol = EvalProtocol(episodes=2, first_seed=3, num_envs=2)
-    result = evaluate(zero_policy, "Hopper-v5", {}, protocol, cost_fn=lambda obs, act: np.where(obs[:, 0] > 1.25, 1.0, 0.5))
-    returns, lengths, costs = episode_returns(zero_policy, "Hopper-v5", {}, protocol.seeds(), 2,
-                                              lambda obs, act: obs[:, 0])
+    result = evaluate(
+        zero_policy, "Hopper-v5", {}, protocol, cost_fn=lambda obs, act: np.where(obs[:, 0] > 1.25, 1.0, 0.5)
+    )
+    returns, lengths, costs = episode_returns(
+        zero_policy, "Hopper-v5", {}, protocol.seeds(), 2, lambda obs, act: obs[:, 0]
+    )
     assert len(costs) == sum(lengths)
     assert result["cost_saturation"] == pytest.approx(np.mean(costs > 1.25))
     assert result["mean_cost"] == pytest.approx(np.mean(np.where(costs > 1.25, 1.0, 0.5)))

@@ -6,7 +6,7 @@ from offirl_bench.leaderboard import build_leaderboard
 from offirl_bench.results import REQUIRED_KEYS, record_path, write_record
 
 
-def write_run(results, label, task, seed, score, uses_true_reward=False):
+def write_run(results, label, task, seed, score, uses_true_reward=False, config=None, curve=None):
     """A run record with every required key; only the fields the leaderboard reads carry meaning."""
     record = {key: None for key in REQUIRED_KEYS}
     record.update(
@@ -15,12 +15,14 @@ def write_run(results, label, task, seed, score, uses_true_reward=False):
         task=task,
         seed=seed,
         budget="standard",
-        config={},
+        config=config or {},
         uses_true_reward=uses_true_reward,
         datasets={},
         versions={},
         wall_s=1.0,
         final={"normalized_score": score, "returns": [score]},
+        curve=curve,
+        best=max(curve, key=lambda p: p["normalized_score"]) if curve else None,
     )
     write_record(record_path(results, task, label, seed), record)
 
@@ -80,3 +82,25 @@ def test_a_rows_interval_does_not_depend_on_the_other_rows(tmp_path):
     beside_bc = build_leaderboard(results, tmp_path / "beside").read_text()
     oril_row = [line for line in alone.splitlines() if line.startswith("| oril |") and "[" in line]
     assert oril_row and set(oril_row) <= set(beside_bc.splitlines())
+
+
+def test_runs_whose_configs_differ_are_never_averaged_under_one_row(tmp_path):
+    results = tmp_path / "results"
+    write_run(results, "oril", "hopper-mixed", 0, 10.0, config={"updates": 20000, "lr": 3e-4})
+    write_run(results, "oril", "hopper-mixed", 1, 30.0, config={"updates": 20000, "lr": 3e-4, "log_every": 7})
+    write_run(results, "oril", "hopper-mixed", 2, 90.0, config={"updates": 80000, "lr": 3e-4, "new_field": 1})
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    assert "| oril [config 1] | 20.0 ± 10.0 (n=2) |" in text
+    assert "| oril [config 2] | 90.0 ± 0.0 (n=1) |" in text
+
+
+def test_curves_get_a_figure_per_task_and_the_best_of_run_table(tmp_path):
+    results = tmp_path / "results"
+    for seed in range(3):
+        curve = [{"updates": u, "normalized_score": float(s + seed)} for u, s in ((10, 5), (20, 40), (30, 20))]
+        write_run(results, "combo", "hopper-medium", seed, 20.0 + seed, uses_true_reward=True, curve=curve)
+    write_run(results, "bc", "hopper-medium", 0, 70.0)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    best = text[text.index("### Best policy") :]
+    assert "oracle" in best and "| combo † | 41.0 ± 0.8 (n=3) |" in best and "| bc |" not in best
+    assert (tmp_path / "board" / "figures" / "curve-hopper-medium.png").stat().st_size > 1000

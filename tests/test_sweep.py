@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from offirl_bench.cli import main
+from offirl_bench.errors import UserError
 from offirl_bench.sweep import SweepRun, expand_grid, first_failure_line, read_grid, run_sweep
 
 GRID = ["--agents", "bc", "combo", "--tasks", "hopper-mixed", "hopper-medium", "--seeds", "0", "1", "--budget", "smoke"]
@@ -81,10 +82,22 @@ def test_the_published_grid_file_lists_its_runs(capsys):
 
 
 def test_a_failed_run_does_not_stop_the_others(tiny_suite, tmp_path):
-    runs = [SweepRun("bc", "hopper-mixed", 0, "smoke", ("updates=-1",)), SweepRun("bc", "hopper-mixed", 0, "smoke")]
-    report = run_sweep(runs, tmp_path, workers=1, say=lambda line: None)
+    broken = tmp_path / "broken.py"
+    broken.write_text(
+        "class Broken:\n    def fit(self, data, *, logger):\n        raise RuntimeError('boom')\n"
+        "    def act(self, obs):\n        return obs[:, :3]\n"
+    )
+    runs = [SweepRun(f"{broken}:Broken", "hopper-mixed", 0, "smoke"), SweepRun("bc", "hopper-mixed", 0, "smoke")]
+    report = run_sweep(runs, tmp_path / "out", workers=1, say=lambda line: None)
     assert [o.status for o in report.outcomes] == ["failed", "done"]
-    assert report.outcomes[0].detail
+    assert report.outcomes[0].detail == "RuntimeError: boom"
+
+
+def test_a_grid_with_a_bad_run_is_refused_before_any_run_starts(tiny_suite, tmp_path):
+    runs = [SweepRun("bc", "hopper-mixed", 0, "smoke"), SweepRun("bc", "hopper-mixed", 0, "smoke", ("updates=-1",))]
+    with pytest.raises(UserError, match="updates"):
+        run_sweep(runs, tmp_path, workers=1, say=lambda line: None)
+    assert not list(tmp_path.rglob("*.json"))
 
 
 def test_grid_files_are_checked(tmp_path):
