@@ -31,6 +31,7 @@ from torch.nn import functional as F
 from baselines.termination import termination_fn
 from offirl_bench.data import Transitions
 from offirl_bench.nn import EnsembleLinear, fused_adam
+from offirl_bench.results import save_torch_atomically
 
 WEIGHT_DECAYS = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
 Precision = Literal["float32", "bfloat16"]
@@ -245,9 +246,7 @@ def cached_dynamics(
         bar.close()
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save({"state": model.state_dict(), "report": report}, tmp)
-        os.replace(tmp, path)
+        save_torch_atomically({"state": model.state_dict(), "report": report}, path)
     return model, {**report, "cached": False}
 
 

@@ -14,6 +14,7 @@ data's standard deviations before the RBF kernel ``exp(-||x - y||^2 / d)``.
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from offirl_bench.dataset_builder import suite_datasets_dir
 from offirl_bench.errors import UserError
 from offirl_bench.mujoco_state import set_state_from_obs
 from offirl_bench.nn import load_actor
+from offirl_bench.results import save_figure_atomically, write_file_atomically
 from offirl_bench.tasks import get_task
 from offirl_bench.threads import ProgressBar
 
@@ -122,10 +124,11 @@ def run_experiment(
                 )
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"{task_id}.csv"
-    with csv_path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=CSV_FIELDS)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_file_atomically(csv_path, text.getvalue())
     plot(rows, out_dir / f"{task_id}.png", task_id)
     return csv_path
 
@@ -193,7 +196,7 @@ def plot(rows: list[dict], path: Path, task_id: str) -> None:
     axes[0][0].legend(fontsize=7)
     fig.suptitle(f"Idle on {task_id}: dashed = two independent real sample sets")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomically(fig, path)
     plt.close(fig)
 
 
@@ -224,6 +227,10 @@ def register(commands) -> None:
 
 
 def _cmd(args) -> None:
+    if args.updates < 1 or args.eval_every < 1 or args.starts < 2 or args.seed < 0:
+        raise UserError("idle-mmd needs --updates and --eval-every >= 1, --starts >= 2 and --seed >= 0")
+    if any(not 0 <= d < 1 for d in args.discount):
+        raise UserError(f"--discount takes values in [0, 1), got {' '.join(map(str, args.discount))}")
     set_threads(args)
     policies = idle_policies(get_task(args.task).id.split("-")[0])
     path = run_experiment(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -24,6 +23,7 @@ import torch
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import save_actor
+from offirl_bench.results import save_figure_atomically, save_torch_atomically
 from offirl_bench.sac import SAC, SACConfig
 from offirl_bench.threads import ProgressBar
 
@@ -214,9 +214,7 @@ def _save_state(path: Path, sac, buffer, generator, progress, config) -> None:
         "progress": dict(progress),
         "config": asdict(config),
     }
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    save_torch_atomically(state, path)
 
 
 def _load_state(path: Path, sac, buffer, generator) -> dict:
@@ -312,5 +310,5 @@ def plot_curve(rows: list[dict], expert: dict, medium: dict, env_id: str, path: 
     ax.set(xlabel="environment steps", ylabel="evaluation return (10 episodes)", title=f"SAC on {env_id}")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomically(fig, path)
     plt.close(fig)

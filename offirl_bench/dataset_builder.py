@@ -29,6 +29,7 @@ from offirl_bench.envs import EnvBatch
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import load_actor
+from offirl_bench.results import save_figure_atomically, write_file_atomically
 
 REFERENCE_EPISODES = 100
 COLLECTION_ENVS = 16
@@ -289,9 +290,7 @@ def write_manifest(entries: dict, datasets_dir: Path | None = None) -> Path:
     """Merge ``entries`` (less their machine-specific throughput) into ``datasets/manifest.json``, atomically."""
     path = (datasets_dir or suite_datasets_dir()) / "manifest.json"
     manifest = read_manifest(datasets_dir) | {k: _without_throughput(v) for k, v in entries.items()}
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(dict(sorted(manifest.items())), indent=2) + "\n")
-    os.replace(tmp, path)
+    write_file_atomically(path, json.dumps(dict(sorted(manifest.items())), indent=2) + "\n")
     return path
 
 
@@ -336,7 +335,7 @@ def write_card(env: str, entries: dict, datasets_dir: Path | None = None) -> Pat
     ax.set(xlabel="episode return", ylabel="episodes", title=f"{env}: returns by dataset kind")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(cards / f"{env}-returns.png", dpi=120)
+    save_figure_atomically(fig, cards / f"{env}-returns.png")
     plt.close(fig)
     d4rl_min, d4rl_max = D4RL_REFERENCE_SCORES.get(env, (float("nan"), float("nan")))
     lines += [

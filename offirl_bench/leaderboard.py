@@ -15,7 +15,7 @@ import numpy as np
 
 from offirl_bench.config import BOOKKEEPING_FIELDS
 from offirl_bench.errors import UserError
-from offirl_bench.results import read_records, write_file_atomically
+from offirl_bench.results import read_records, save_figure_atomically, write_file_atomically
 
 TRUE_REWARD_MARK = "†"
 BOOTSTRAP_REPS = 2000
@@ -314,7 +314,7 @@ def plot_box(scores: dict[str, np.ndarray], env: str, path: Path) -> None:
     ax.set(ylabel="normalised score", title=env)
     ax.tick_params(axis="x", labelrotation=30)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomically(fig, path)
     plt.close(fig)
 
 
@@ -331,7 +331,7 @@ def plot_aggregates(stats: dict[str, dict], path: Path) -> None:
         ax.set(title=key.upper() if key == "iqm" else "Mean", xlabel="normalised score")
     axes[0].set_yticks(range(len(labels)), labels)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomically(fig, path)
     plt.close(fig)
 
 
@@ -356,7 +356,7 @@ def plot_profiles(matrices: dict[str, np.ndarray], path: Path, seed: int = 0) ->
     # one line per row, each followed by its band: label the lines, not the first artists drawn
     ax.legend(ax.get_lines()[: len(matrices)], list(matrices), fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomically(fig, path)
     plt.close(fig)
 
 
@@ -387,7 +387,7 @@ def plot_ablation(rows: dict, path: Path) -> None:
     ax.set(ylabel="normalised score")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomically(fig, path)
     plt.close(fig)
 
 
@@ -456,5 +456,5 @@ def plot_curves(curves: dict[str, list[dict]], task: str, path: Path) -> None:
     ax.set(xlabel="learner updates", ylabel="normalised score", title=task)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure_atomically(fig, path)
     plt.close(fig)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import json
+import math
 import os
 import platform
 import re
@@ -54,7 +56,19 @@ def record_path(out_dir: Path, task: str, label: str, seed: int) -> Path:
 
 def write_record(path: Path, record: dict) -> Path:
     """Write a run record to a temporary file, then rename it into place."""
-    return write_file_atomically(path, json.dumps(record, indent=2, allow_nan=False) + "\n")
+    return write_file_atomically(path, json.dumps(finite_or_none(record), indent=2, allow_nan=False) + "\n")
+
+
+def finite_or_none(value):
+    """``value`` with every NaN or infinity (at any depth) replaced by ``None``: JSON has no such numbers, and a
+    record must not be lost because one of its numbers is not one."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    return value
 
 
 def write_file_atomically(path: Path, content: bytes | str) -> Path:
@@ -69,6 +83,22 @@ def write_file_atomically(path: Path, content: bytes | str) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def save_torch_atomically(state, path: Path) -> Path:
+    """``torch.save`` of ``state`` to ``path``, atomically (see :func:`write_file_atomically`)."""
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return write_file_atomically(path, buffer.getvalue())
+
+
+def save_figure_atomically(fig, path: Path, dpi: int = 120) -> Path:
+    """A matplotlib figure saved as PNG to ``path``, atomically."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    return write_file_atomically(path, buffer.getvalue())
 
 
 def read_records(results_dir: Path) -> list[dict]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import random
 import sys
 import time
@@ -94,22 +95,33 @@ def plan(request: RunRequest) -> RunPlan:
 
 
 def run(request: RunRequest) -> tuple[Path, dict]:
-    """Train and evaluate one agent on one task with one seed; returns the record's path and the record."""
+    """Train and evaluate one agent on one task with one seed; returns the record's path and the record.
+
+    Everything a request names is checked before any work; a second run of the same record refuses while the
+    first is alive; a run that fails after training keeps its checkpoint and weights and writes
+    ``failed-seed-<n>.json`` beside where its record would have gone.
+    """
     planned = plan(request)
     check_publishable(request.out_dir)
-    task, agent_cls, config, label, path = planned.task, planned.agent_cls, planned.config, planned.label, planned.path
+    path = planned.path
     if path.exists() and not request.overwrite:
         if not request.resume:
             raise UserError(f"{path} exists; pass --overwrite to replace it (--resume skips finished runs)")
         _say(request, f"{path} is finished; --resume leaves it as it is")
         return path, json.loads(path.read_text())
+    with run_lock(path.with_suffix("")):
+        return path, _train_and_evaluate(request, planned)
+
+
+def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
+    task, agent_cls, config = planned.task, planned.agent_cls, planned.config
+    run_dir = planned.path.with_suffix("")
     device = resolve_device(request.device)
     seed_everything(request.seed)
     true_reward = uses_true_reward(agent_cls)
     _say(request, f"loading the datasets of {task.id}: {', '.join(task.datasets)}")
     data = load_offline_data(task, with_rewards=true_reward)
     ref_min, ref_max = task_reference_scores(task)
-    run_dir = path.with_suffix("")
     logger = Logger(
         run_dir,
         resume=request.resume,
@@ -135,17 +147,11 @@ def run(request: RunRequest) -> tuple[Path, dict]:
         raise UserError(f"{request.agent}'s fit() called sys.exit({exc.code!r}); the run has no record") from None
     finally:
         logger.close()
-    train_s = time.perf_counter() - started
-    if callable(getattr(agent, "save", None)):
-        agent.save(run_dir / "agent.pt")
-    _say(request, f"evaluating on {task.env_id}: {task.protocol.episodes} episodes")
-    final = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
-    curve = learning_curve(run_dir)
     record = {
         "schema_version": SCHEMA_VERSION,
         "agent": agent_name(request.agent),
         "agent_spec": request.agent,
-        "label": label,
+        "label": planned.label,
         "task": task.id,
         "seed": request.seed,
         "budget": request.budget,
@@ -156,17 +162,70 @@ def run(request: RunRequest) -> tuple[Path, dict]:
         "datasets": dataset_checksums(task),
         "reference_scores": {"ref_min_score": ref_min, "ref_max_score": ref_max},
         "protocol": dataclasses.asdict(task.protocol),
-        "final": final,
-        "curve": curve,
-        "best": max(curve, key=lambda point: point["normalized_score"]) if curve else None,
-        "reward_quality": reward_quality(agent.cost, task) if has_cost(agent) else None,
-        "extras": getattr(agent, "run_extras", lambda: {})(),
+        "train_s": logger.train_s(),
         "device": str(device),
-        "train_s": train_s,
-        "wall_s": time.perf_counter() - started,
         "versions": package_versions(),
     }
-    return write_record(path, record), record
+    try:
+        if callable(getattr(agent, "save", None)):
+            agent.save(run_dir / "agent.pt")
+        _say(request, f"evaluating on {task.env_id}: {task.protocol.episodes} episodes")
+        record["final"] = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
+        curve = learning_curve(run_dir)
+        record["curve"] = curve
+        record["best"] = max(curve, key=lambda point: point["normalized_score"]) if curve else None
+        record["reward_quality"] = reward_quality(agent.cost, task) if has_cost(agent) else None
+        record["extras"] = getattr(agent, "run_extras", lambda: {})()
+    except Exception as exc:
+        failed = planned.path.with_name(f"failed-{planned.path.name}")
+        write_record(failed, {**record, "status": "failed", "error": f"{type(exc).__name__}: {exc}"})
+        message = exc if isinstance(exc, UserError) else f"{type(exc).__name__}: {exc}"
+        raise UserError(f"the run failed after training ({message}); what it had is in {failed}") from exc
+    record["wall_s"] = time.perf_counter() - started
+    write_record(planned.path, record)
+    return record
+
+
+@contextmanager
+def run_lock(run_dir: Path):
+    """Hold ``run_dir/run.lock`` (with this process's id) for the duration: a second run of the same record
+    refuses at once while the first is alive, and takes a dead one's lock over."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = run_dir / "run.lock"
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            break
+        except FileExistsError:
+            holder = _lock_holder(lock)
+            if holder is not None and holder != os.getpid() and _alive(holder):
+                raise UserError(f"{run_dir} is being run by process {holder}; wait for it, or stop it") from None
+            lock.unlink(missing_ok=True)
+    else:
+        raise UserError(f"cannot take the lock {lock}")
+    os.write(fd, str(os.getpid()).encode())
+    os.close(fd)
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _lock_holder(lock: Path) -> int | None:
+    try:
+        return int(lock.read_text().strip())
+    except (OSError, ValueError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 CURVE_KEYS = ("mean_return", "normalized_score", "mean_cost", "cost_saturation")

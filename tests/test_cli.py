@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -325,3 +326,79 @@ def test_names_users_give_stay_inside_the_results_folder_and_out_of_reference_ro
     user_bc.write_text((EXAMPLE.parent / "smallest_agent.py").read_text().replace("MeanExpertAction", "BC"))
     assert run_cli("eval", "--agent", f"{user_bc}:BC", "--task", "hopper-mixed", "--out", tmp_path / "out") == 0
     assert (tmp_path / "out" / "hopper-mixed" / "my_agents.bc" / "seed-0.json").exists()
+
+
+def test_a_run_killed_part_way_resumes_to_the_same_record_and_metrics(tiny_suite, tmp_path, monkeypatch):
+    from offirl_bench.logger import Logger
+
+    base = ("eval", "--agent", "combo", "--task", "hopper-mixed", "--budget", "smoke", "--eval-every", "10")
+    assert run_cli(*base, "--out", tmp_path / "full") == 0
+    run_dir = Path("hopper-mixed/combo@smoke/seed-0")
+    original = Logger.log
+
+    def killed_after_update_20(self, step, metrics, section="train"):
+        original(self, step, metrics, section)
+        if section == "train" and step == 20:  # after the checkpoint at 15: rows 20 are logged, then lost
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Logger, "log", killed_after_update_20)
+    assert run_cli(*base, "--out", tmp_path / "part") == 130
+    monkeypatch.undo()
+    assert run_cli(*base, "--out", tmp_path / "part", "--resume") == 0
+    full, part = (json.loads((tmp_path / d / run_dir.with_suffix(".json")).read_text()) for d in ("full", "part"))
+    assert part["final"] == full["final"] and part["curve"] == full["curve"]
+    for name in ("metrics-train.csv", "metrics-curve.csv"):
+        assert (tmp_path / "part" / run_dir / name).read_text() == (tmp_path / "full" / run_dir / name).read_text()
+    assert part["train_s"] > 0
+
+
+def test_a_second_run_of_the_same_record_refuses_while_the_first_is_alive(tiny_suite, tmp_path):
+    sleeper = tmp_path / "sleeper.py"
+    sleeper.write_text(
+        "import time\nclass Sleeper:\n    def fit(self, data, *, logger):\n        time.sleep(20)\n"
+        "    def act(self, obs):\n        return obs[:, :3] * 0\n"
+    )
+    args = [
+        sys.executable,
+        "-m",
+        "offirl_bench.cli",
+        "eval",
+        "--agent",
+        f"{sleeper}:Sleeper",
+        "--task",
+        "hopper-mixed",
+        "--out",
+        str(tmp_path / "out"),
+    ]
+    first = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lock = tmp_path / "out" / "hopper-mixed" / "sleeper" / "seed-0" / "run.lock"
+    for _ in range(300):
+        if lock.exists() or first.poll() is not None:
+            break
+        time.sleep(0.1)
+    second = subprocess.run(args, capture_output=True, text=True)
+    first.kill()
+    first.wait()
+    assert second.returncode == 2
+    err = [line for line in second.stderr.splitlines() if "error" in line]
+    assert len(err) == 1 and f"process {first.pid}" in err[0]
+    lock.write_text(str(first.pid))  # the first was killed: its lock is stale and is taken over
+    from offirl_bench.runner import run_lock
+
+    with run_lock(lock.parent):
+        assert lock.read_text() == str(os.getpid())
+    assert not lock.exists()
+
+
+def test_a_run_that_fails_after_training_keeps_what_it_had(tiny_suite, tmp_path, capsys):
+    agent = tmp_path / "nan_agent.py"
+    agent.write_text(
+        "import numpy as np\nclass NanAgent:\n    def fit(self, data, *, logger):\n        pass\n"
+        "    def act(self, obs):\n        return np.full((len(obs), 3), np.nan)\n"
+    )
+    assert run_cli("eval", "--agent", f"{agent}:NanAgent", "--task", "hopper-mixed", "--out", tmp_path / "out") == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "non-finite" in err and "failed-seed-0.json" in err
+    failed = json.loads((tmp_path / "out" / "hopper-mixed" / "nanagent" / "failed-seed-0.json").read_text())
+    assert failed["status"] == "failed" and "non-finite" in failed["error"]
+    assert not (tmp_path / "out" / "hopper-mixed" / "nanagent" / "seed-0.json").exists()
