@@ -316,23 +316,35 @@ def cmd_datasets_list(args) -> None:
 
 
 def cmd_datasets_verify(args) -> int:
-    """Compare every built dataset's checksum with the manifest; 1 if any differs."""
+    """Check every built dataset, one line each, against the manifest, through the same reading a run uses
+    (the Minari files' bytes, then the flat cache); 1 if any failed."""
     import minari
 
-    from offirl_bench.data import load_minari_dataset
-    from offirl_bench.dataset_builder import dataset_sha256, read_manifest
+    from offirl_bench.data import read_dataset
+    from offirl_bench.dataset_builder import read_manifest
 
     manifest, local = read_manifest(), set(minari.list_local_datasets())
     if not manifest:
-        raise UserError("datasets/manifest.json is missing or empty")
+        raise UserError("the datasets manifest is missing or empty")
     failures = 0
     for dataset_id, entry in manifest.items():
         if dataset_id not in local:
             print(f"{dataset_id}: not built")
             continue
-        ok = dataset_sha256(load_minari_dataset(dataset_id)) == entry["sha256"]
-        failures += not ok
-        print(f"{dataset_id}: {'ok' if ok else 'MISMATCH'}")
+        try:
+            loaded = read_dataset(dataset_id)
+        except UserError as exc:
+            failures += 1
+            print(f"{dataset_id}: UNREADABLE ({exc})")
+            continue
+        steps = len(loaded.transitions)
+        if loaded.sha256 == entry["sha256"]:
+            print(f"{dataset_id}: ok")
+        elif steps < entry["steps"]:
+            print(f"{dataset_id}: reduced copy ({steps} of {entry['steps']} steps; not the recorded build)")
+        else:
+            failures += 1
+            print(f"{dataset_id}: MISMATCH (sha256 {loaded.sha256[:12]}, the manifest records {entry['sha256'][:12]})")
     return 1 if failures else 0
 
 

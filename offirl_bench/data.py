@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import io
 import os
 import sys
 from dataclasses import dataclass, fields
@@ -25,6 +26,7 @@ from offirl_bench.dataset_builder import (
     suite_datasets_dir,
 )
 from offirl_bench.errors import UserError
+from offirl_bench.results import write_file_atomically
 from offirl_bench.tasks import TaskSpec
 
 
@@ -139,11 +141,11 @@ ARRAY_CACHE = "offirl_arrays.npz"
 
 
 @functools.lru_cache(maxsize=8)
-def _read_dataset(store: str, dataset_id: str, version: int) -> LoadedDataset:
+def _read_dataset(store: str, dataset_id: str, source_digest: str) -> LoadedDataset:
     from minari.storage import get_dataset_path
 
     cache = Path(get_dataset_path(dataset_id)) / ARRAY_CACHE
-    cached = _read_array_cache(cache, version)
+    cached = _read_array_cache(cache, source_digest)
     if cached is not None:
         return cached
     dataset = load_minari_dataset(dataset_id)
@@ -155,43 +157,69 @@ def _read_dataset(store: str, dataset_id: str, version: int) -> LoadedDataset:
         raise _unreadable(dataset_id, exc) from exc
     offsets = np.concatenate([[0], np.cumsum([len(e.actions) for e in episodes])])
     loaded = LoadedDataset(transitions, offsets, sha)
-    _write_array_cache(cache, loaded, version)
+    _write_array_cache(cache, loaded, source_digest)
     return loaded
 
 
-def _read_array_cache(path: Path, version: int) -> LoadedDataset | None:
+def _arrays_digest(loaded: LoadedDataset) -> str:
+    """SHA-256 of the cached arrays themselves, so that a cache edited after it was written is noticed."""
+    digest = hashlib.sha256(np.ascontiguousarray(loaded.episode_offsets).tobytes())
+    for f in fields(Transitions):
+        value = getattr(loaded.transitions, f.name)
+        if value is not None:
+            digest.update(f.name.encode() + np.ascontiguousarray(value).tobytes())
+    return digest.hexdigest()
+
+
+def _read_array_cache(path: Path, source_digest: str) -> LoadedDataset | None:
+    """The cache, if it was made from exactly these Minari files and has not changed since; else ``None``."""
     try:
         with np.load(path) as blob:
-            if int(blob["version"]) != version:
+            if str(blob["source_digest"]) != source_digest:
                 return None
             arrays = {f.name: blob[f.name] for f in fields(Transitions)}
-            return LoadedDataset(Transitions(**arrays), blob["episode_offsets"], str(blob["sha256"]))
+            loaded = LoadedDataset(Transitions(**arrays), blob["episode_offsets"], str(blob["sha256"]))
+            return loaded if _arrays_digest(loaded) == str(blob["arrays_digest"]) else None
     except (OSError, KeyError, ValueError):
         return None
 
 
-def _write_array_cache(path: Path, loaded: LoadedDataset, version: int) -> None:
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+def _write_array_cache(path: Path, loaded: LoadedDataset, source_digest: str) -> None:
+    buffer = io.BytesIO()
+    arrays = {f.name: getattr(loaded.transitions, f.name) for f in fields(Transitions)}
+    np.savez(
+        buffer,
+        source_digest=source_digest,
+        arrays_digest=_arrays_digest(loaded),
+        episode_offsets=loaded.episode_offsets,
+        sha256=loaded.sha256,
+        **arrays,
+    )
     try:
-        arrays = {f.name: getattr(loaded.transitions, f.name) for f in fields(Transitions)}
-        np.savez(tmp, version=version, episode_offsets=loaded.episode_offsets, sha256=loaded.sha256, **arrays)
-        os.replace(tmp, path)
+        write_file_atomically(path, buffer.getvalue())
     except OSError:
-        tmp.unlink(missing_ok=True)
+        pass  # a read-only store: the next run reads the Minari files again
 
 
-def read_dataset(dataset_id: str) -> LoadedDataset:
-    """A local dataset, read once per process until it is rebuilt (a corrupt one is a one-line error)."""
+def source_digest(dataset_id: str) -> str:
+    """SHA-256 of the bytes of a local dataset's Minari files (its ``data/`` folder), names included."""
     from minari.storage import get_dataset_path
 
     data_dir = Path(get_dataset_path(dataset_id)) / "data"
-    stats = (
-        sorted((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in data_dir.iterdir())
-        if data_dir.exists()
-        else []
-    )
-    version = int.from_bytes(hashlib.sha256(repr(stats).encode()).digest()[:7], "big")
-    return _read_dataset(os.environ.get("MINARI_DATASETS_PATH", ""), dataset_id, version)
+    digest = hashlib.sha256()
+    for path in sorted(data_dir.iterdir()) if data_dir.exists() else []:
+        digest.update(path.name.encode())
+        with path.open("rb") as f:
+            while chunk := f.read(1 << 22):
+                digest.update(chunk)
+    return digest.hexdigest()
+
+
+def read_dataset(dataset_id: str) -> LoadedDataset:
+    """A local dataset as arrays, read through its flat cache only when the cache was made from the Minari
+    files as they are now (their bytes are hashed each time) and is itself unchanged; its ``sha256`` is then the
+    checksum of exactly the data handed out. A corrupt dataset is a one-line error."""
+    return _read_dataset(os.environ.get("MINARI_DATASETS_PATH", ""), dataset_id, source_digest(dataset_id))
 
 
 def read_transitions(dataset_id: str, episodes: range | None = None, with_rewards: bool = False) -> Transitions:

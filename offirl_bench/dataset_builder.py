@@ -223,27 +223,31 @@ def build_dataset(
         if expert is None:
             raise UserError(f"no expert recipe for {recipe.dataset_id}: reference scores need the expert policy")
         ref_scores = reference_scores(recipe.env_id, expert.policy, datasets_dir)
+    if steps is not None and steps < 1:
+        raise UserError(f"--steps must be at least 1, got {steps}")
     size = _reduced_size(recipe, steps)
     act = policy_act_fn(recipe.policy, recipe.env_id, datasets_dir, deterministic=False, seed=recipe.seed)
     started = time.perf_counter()
     buffers = collect_episodes(act, recipe.env_id, recipe.seed, desc=f"build {recipe.dataset_id}", **size)
     collect_s = time.perf_counter() - started
-    if recipe.dataset_id in minari.list_local_datasets():
-        minari.delete_dataset(recipe.dataset_id)
-    minari.create_dataset_from_buffers(
-        dataset_id=recipe.dataset_id,
-        buffer=buffers,
-        env=recipe.env_id,
-        eval_env=recipe.env_id,
-        algorithm_name=f"offirl-bench {recipe.kind}",
-        ref_min_score=ref_scores[0],
-        ref_max_score=ref_scores[1],
-        num_episodes_average_score=REFERENCE_EPISODES,
-        description=f"{recipe.kind} data for {recipe.env_id}, collected by offirl-bench from {recipe.policy}"
-        + (f" (a reduced copy: {size})" if steps is not None else ""),
-        author="offirl-bench",
-        author_email="offirl-bench@users.noreply.github.com",
-        code_permalink="https://github.com/offirl-bench/offirl-bench",
+    _replace_dataset(
+        recipe.dataset_id,
+        buffers,
+        lambda: minari.create_dataset_from_buffers(
+            dataset_id=recipe.dataset_id,
+            buffer=buffers,
+            env=recipe.env_id,
+            eval_env=recipe.env_id,
+            algorithm_name=f"offirl-bench {recipe.kind}",
+            ref_min_score=ref_scores[0],
+            ref_max_score=ref_scores[1],
+            num_episodes_average_score=REFERENCE_EPISODES,
+            description=f"{recipe.kind} data for {recipe.env_id}, collected by offirl-bench from {recipe.policy}"
+            + (f" (a reduced copy: {size})" if steps is not None else ""),
+            author="offirl-bench",
+            author_email="offirl-bench@users.noreply.github.com",
+            code_permalink="https://github.com/offirl-bench/offirl-bench",
+        ),
     )
     entry = manifest_entry(recipe, buffers, ref_scores)
     build_s = time.perf_counter() - started
@@ -254,6 +258,55 @@ def build_dataset(
             "build_steps_per_s": entry["steps"] / build_s,
         },
     }
+
+
+def _replace_dataset(dataset_id: str, buffers: list, create: Callable[[], object]) -> None:
+    """Write a dataset with ``create()`` into a staging store beside the real one, check it reads back as
+    ``buffers``, and only then move it into place: a failed or interrupted build leaves the old dataset as it
+    was."""
+    import shutil
+
+    import minari
+    from minari.storage import get_dataset_path
+
+    if not buffers or not any(len(b.actions) for b in buffers):
+        raise UserError(f"{dataset_id}: the build collected no complete episode; the existing dataset is kept")
+    store = Path(get_dataset_path())
+    store.mkdir(parents=True, exist_ok=True)
+    staging = store / f".staging-{os.getpid()}"
+    saved = os.environ.get("MINARI_DATASETS_PATH")
+    try:
+        os.environ["MINARI_DATASETS_PATH"] = str(staging)  # Minari writes where this points
+        create()
+        if dataset_sha256(minari.load_dataset(dataset_id)) != episodes_sha256(buffers):
+            raise UserError(f"{dataset_id}: the new build does not read back as written; the existing one is kept")
+        os.environ["MINARI_DATASETS_PATH"] = str(store)
+        _move_into_place(staging, store, dataset_id)
+    finally:
+        if saved is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = saved
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _move_into_place(staging: Path, store: Path, dataset_id: str) -> None:
+    """Swap the staged dataset folder for the real one (the old one is renamed aside, then removed), and copy
+    any namespace metadata the store does not have yet."""
+    import shutil
+
+    new, final = staging / dataset_id, store / dataset_id
+    final.parent.mkdir(parents=True, exist_ok=True)
+    for meta in staging.rglob("namespace_metadata.json"):
+        target = store / meta.relative_to(staging)
+        if not target.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(meta, target)
+    old = final.with_name(f".{final.name}.old-{os.getpid()}")
+    if final.exists():
+        os.replace(final, old)
+    os.replace(new, final)
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def _reduced_size(recipe: DatasetRecipe, steps: int | None) -> dict:
@@ -283,7 +336,18 @@ def manifest_entry(recipe: DatasetRecipe, buffers: list, ref_scores: tuple[float
 def read_manifest(datasets_dir: Path | None = None) -> dict:
     """``datasets/manifest.json``, or an empty manifest."""
     path = (datasets_dir or suite_datasets_dir()) / "manifest.json"
-    return json.loads(path.read_text()) if path.exists() else {}
+    if not path.exists():
+        return {}
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise UserError(f"the datasets manifest {path} is unreadable ({exc})") from None
+    if not isinstance(manifest, dict) or not all(
+        isinstance(e, dict) and isinstance(e.get("sha256"), str) and isinstance(e.get("steps"), int)
+        for e in manifest.values()
+    ):
+        raise UserError(f"the datasets manifest {path} is malformed: each entry needs sha256 and steps")
+    return manifest
 
 
 def write_manifest(entries: dict, datasets_dir: Path | None = None) -> Path:

@@ -15,7 +15,13 @@ import numpy as np
 
 from offirl_bench.config import BOOKKEEPING_FIELDS
 from offirl_bench.errors import UserError
-from offirl_bench.results import read_records, save_figure_atomically, write_file_atomically
+from offirl_bench.results import (
+    data_mismatch,
+    path_safe,
+    read_records,
+    save_figure_atomically,
+    write_file_atomically,
+)
 
 TRUE_REWARD_MARK = "†"
 BOOTSTRAP_REPS = 2000
@@ -28,7 +34,7 @@ def group_runs(records: list[dict]) -> dict[str, dict[str, list[dict]]]:
     ``label [config k]``, and are never averaged together."""
     by_label: dict[str, list[dict]] = defaultdict(list)
     for record in records:
-        by_label[record.get("label", record["agent"])].append(record)
+        by_label[path_safe(record.get("label", record["agent"]))].append(record)
     rows: dict[str, dict[str, list[dict]]] = {}
     for label, runs in sorted(by_label.items()):
         groups = config_groups(runs)
@@ -125,7 +131,7 @@ def aggregate(matrices: dict[str, np.ndarray], seed: int = 0) -> dict[str, dict]
 
 def row_name(label: str, runs_by_task: dict[str, list[dict]]) -> str:
     """The row's label, marked when its agent used the true reward."""
-    uses_reward = any(r["uses_true_reward"] for runs in runs_by_task.values() for r in runs)
+    uses_reward = any(r["uses_true_reward"] is True for runs in runs_by_task.values() for r in runs)
     return f"{label} {TRUE_REWARD_MARK}" if uses_reward else label
 
 
@@ -187,9 +193,19 @@ def comparable_matrices(rows: dict, tasks: list[str]) -> dict[str, np.ndarray]:
 
 def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
     """Write ``LEADERBOARD.md`` and the figures under ``out_dir``; returns the Markdown file's path."""
-    records = read_records(results_dir)
+    skipped: list = []
+    everything = read_records(results_dir, skipped)
+    records = [r for r in everything if not data_mismatch(r)]
+    skipped += [
+        (
+            r["task"] + "/" + r.get("label", r["agent"]) + f"/seed-{r['seed']}",
+            "its data did not match the manifest (a reduced copy or another build): not ranked",
+        )
+        for r in everything
+        if data_mismatch(r)
+    ]
     if not records:
-        raise UserError(f"no run records under {results_dir}")
+        raise UserError(f"no run records under {results_dir}" + (f" ({len(skipped)} files skipped)" if skipped else ""))
     rows = group_runs(records)
     envs = tasks_by_env(records)
     figures = Path(out_dir) / "figures"
@@ -221,7 +237,19 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
         ]
     lines += _ablation_section(rows, figures)
     lines += _curves_section(rows, figures)
+    lines += _skipped_section(skipped, results_dir)
     return write_file_atomically(Path(out_dir) / "LEADERBOARD.md", "\n".join(lines) + "\n")
+
+
+def _skipped_section(skipped: list, results_dir: Path) -> list[str]:
+    """The files the leaderboard did not use, and why."""
+    if not skipped:
+        return []
+    lines = ["## Skipped", "", f"{len(skipped)} files under the results were not used:", ""]
+    for path, why in skipped:
+        shown = Path(path).relative_to(results_dir) if Path(path).is_relative_to(results_dir) else path
+        lines.append(f"- `{path_safe(str(shown))}`: {why}")
+    return lines + [""]
 
 
 def _header(records: list[dict]) -> list[str]:

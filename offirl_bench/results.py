@@ -101,16 +101,54 @@ def save_figure_atomically(fig, path: Path, dpi: int = 120) -> Path:
     return write_file_atomically(path, buffer.getvalue())
 
 
-def read_records(results_dir: Path) -> list[dict]:
-    """Every run record under ``results_dir`` (files that are not run records are skipped)."""
+def record_problem(record) -> str | None:
+    """What makes ``record`` not a valid run record (the one schema the runner writes and the leaderboard reads),
+    or ``None``."""
+    if not isinstance(record, dict):
+        return "not a JSON object"
+    missing = [k for k in REQUIRED_KEYS if k not in record]
+    if missing:
+        return f"missing {', '.join(missing)}"
+    checks = {
+        "schema_version": isinstance(record["schema_version"], int) and not isinstance(record["schema_version"], bool),
+        "agent": isinstance(record["agent"], str) and bool(record["agent"]),
+        "task": isinstance(record["task"], str) and bool(re.fullmatch(r"[A-Za-z0-9._\-]+", record["task"])),
+        "seed": isinstance(record["seed"], int) and not isinstance(record["seed"], bool) and record["seed"] >= 0,
+        "budget": isinstance(record["budget"], str),
+        "config": isinstance(record["config"], dict),
+        "uses_true_reward": isinstance(record["uses_true_reward"], bool),
+        "final": isinstance(record["final"], dict) and _finite_number(record["final"].get("normalized_score")),
+        "datasets": isinstance(record["datasets"], dict),
+        "label": isinstance(record.get("label", record["agent"]), str),
+    }
+    bad = [k for k, ok in checks.items() if not ok]
+    return f"bad {', '.join(bad)}" if bad else None
+
+
+def _finite_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def data_mismatch(record: dict) -> bool:
+    """Whether the record's data differed from the manifest (a reduced copy, or a changed build)."""
+    return any(isinstance(d, dict) and d.get("matches_manifest") is False for d in record["datasets"].values())
+
+
+def read_records(results_dir: Path, skipped: list | None = None) -> list[dict]:
+    """Every valid run record under ``results_dir``; each ``seed-*.json`` that is not one is appended to
+    ``skipped`` as ``(path, why)``."""
     records = []
     for path in sorted(Path(results_dir).rglob("seed-*.json")):
         try:
             record = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        if isinstance(record, dict) and all(k in record for k in REQUIRED_KEYS):
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            problem = f"unreadable ({type(exc).__name__})"
+        else:
+            problem = record_problem(record)
+        if problem is None:
             records.append(record)
+        elif skipped is not None:
+            skipped.append((path, problem))
     return records
 
 

@@ -34,9 +34,11 @@ from offirl_bench.results import (
     DEFAULT_RESULTS_DIR,
     SCHEMA_VERSION,
     check_publishable,
+    finite_or_none,
     package_versions,
     path_safe,
     record_path,
+    record_problem,
     run_label,
     write_record,
 )
@@ -121,6 +123,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
     true_reward = uses_true_reward(agent_cls)
     _say(request, f"loading the datasets of {task.id}: {', '.join(task.datasets)}")
     data = load_offline_data(task, with_rewards=true_reward)
+    checksums = dataset_checksums(task)
     ref_min, ref_max = task_reference_scores(task)
     logger = Logger(
         run_dir,
@@ -159,7 +162,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         "config_identity": config_identity(config, request.budget),
         "uses_true_reward": true_reward,
         "env_id": task.env_id,
-        "datasets": dataset_checksums(task),
+        "datasets": checksums,
         "reference_scores": {"ref_min_score": ref_min, "ref_max_score": ref_max},
         "protocol": dataclasses.asdict(task.protocol),
         "train_s": logger.train_s(),
@@ -176,12 +179,15 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         record["best"] = max(curve, key=lambda point: point["normalized_score"]) if curve else None
         record["reward_quality"] = reward_quality(agent.cost, task) if has_cost(agent) else None
         record["extras"] = getattr(agent, "run_extras", lambda: {})()
+        record["wall_s"] = time.perf_counter() - started
+        problem = record_problem(finite_or_none(record))
+        if problem is not None:
+            raise ValueError(f"the run record is not valid: {problem}")
     except Exception as exc:
         failed = planned.path.with_name(f"failed-{planned.path.name}")
         write_record(failed, {**record, "status": "failed", "error": f"{type(exc).__name__}: {exc}"})
         message = exc if isinstance(exc, UserError) else f"{type(exc).__name__}: {exc}"
         raise UserError(f"the run failed after training ({message}); what it had is in {failed}") from exc
-    record["wall_s"] = time.perf_counter() - started
     write_record(planned.path, record)
     return record
 

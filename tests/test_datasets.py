@@ -1,6 +1,7 @@
 """The dataset builder, the loader and the reward rule, on tiny datasets made on the fly."""
 
 import json
+import os
 
 import minari
 import numpy as np
@@ -145,3 +146,64 @@ def test_recipes_are_read(tiny_suite):
     recipes = load_recipes()
     assert recipes["offirl/hopper/random-v0"].policy == "random"
     assert recipes["offirl/hopper/expert-v0"].episodes == TINY_EXPERT_EPISODES
+
+
+def _built_store(empty_store):
+    from offirl_bench.cli import main
+
+    make_tiny_recipe(empty_store / "datasets")
+    assert main(["datasets", "build", "--env", "hopper"]) == 0
+    return empty_store / "minari" / "offirl" / "hopper"
+
+
+def test_a_tampered_cache_or_minari_file_is_noticed_end_to_end(empty_store, capsys):
+    from minari.storage import get_dataset_path
+
+    from offirl_bench.data import ARRAY_CACHE, dataset_checksums
+
+    _built_store(empty_store)
+    task = get_task("hopper-random")
+    honest = load_offline_data(task).exploratory.action.copy()
+    assert all(c["matches_manifest"] for c in dataset_checksums(task).values())
+    cache = get_dataset_path("offirl/hopper/random-v0") / ARRAY_CACHE
+    with np.load(cache) as blob:
+        arrays = dict(blob)
+    arrays["action"] = np.zeros_like(arrays["action"])
+    with cache.open("wb") as f:
+        np.savez(f, **arrays)
+    assert np.array_equal(load_offline_data(task).exploratory.action, honest), "a zeroed cache is not trusted"
+    hdf5 = get_dataset_path("offirl/hopper/random-v0") / "data" / "main_data.hdf5"
+    stat = hdf5.stat()
+    import h5py
+
+    with h5py.File(hdf5, "r+") as f:
+        f["episode_0"]["actions"][0, 0] = 0.123  # one number, written in place
+    assert hdf5.stat().st_size == stat.st_size
+    os.utime(hdf5, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # same size, same mtime
+    from offirl_bench.cli import main
+
+    capsys.readouterr()
+    assert main(["datasets", "verify"]) == 1
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and sum("ok" in line for line in lines) == 2
+    assert "random-v0" in [line for line in lines if "ok" not in line][0]
+
+
+def test_a_build_that_collects_nothing_keeps_the_dataset(empty_store, capsys):
+    from offirl_bench.cli import main
+
+    _built_store(empty_store)
+    before = dataset_sha256(minari.load_dataset("offirl/hopper/random-v0"))
+    assert main(["datasets", "build", "--env", "hopper", "--kind", "random", "--steps", "0", "--force"]) == 2
+    assert "at least 1" in capsys.readouterr().err
+    assert dataset_sha256(minari.load_dataset("offirl/hopper/random-v0")) == before
+
+
+def test_a_malformed_manifest_is_one_line(empty_store, capsys):
+    from offirl_bench.cli import main
+
+    make_tiny_recipe(empty_store / "datasets")
+    (empty_store / "datasets" / "manifest.json").write_text("{not json")
+    assert main(["datasets", "verify"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "manifest" in err and len(err.splitlines()) == 1

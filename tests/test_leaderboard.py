@@ -10,6 +10,7 @@ def write_run(results, label, task, seed, score, uses_true_reward=False, config=
     """A run record with every required key; only the fields the leaderboard reads carry meaning."""
     record = {key: None for key in REQUIRED_KEYS}
     record.update(
+        schema_version=1,
         agent=label.split("+")[0],
         label=label,
         task=task,
@@ -104,3 +105,38 @@ def test_curves_get_a_figure_per_task_and_the_best_of_run_table(tmp_path):
     best = text[text.index("### Best policy") :]
     assert "oracle" in best and "| combo † | 41.0 ± 0.8 (n=3) |" in best and "| bc |" not in best
     assert (tmp_path / "board" / "figures" / "curve-hopper-medium.png").stat().st_size > 1000
+
+
+def test_the_leaderboard_checks_every_record_and_says_what_it_skipped(tmp_path):
+    results = tmp_path / "results"
+    write_run(results, "bc", "hopper-mixed", 0, 80.0)
+    write_run(results, "x|y\nz", "hopper-mixed", 0, 50.0)
+    bad = {
+        "string-reward": {"uses_true_reward": "false"},
+        "no-score": {"final": {"returns": [1.0]}},
+        "seed-text": {"seed": "one"},
+        "task-slash": {"task": "../evil"},
+        "nan-score": {"final": {"normalized_score": None}},
+    }
+    for name, change in bad.items():
+        record = json.loads((results / "hopper-mixed" / "bc" / "seed-0.json").read_text()) | change
+        path = results / "hopper-mixed" / name / "seed-0.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps(record))
+    mismatched = json.loads((results / "hopper-mixed" / "bc" / "seed-0.json").read_text())
+    mismatched |= {"label": "reduced", "datasets": {"offirl/hopper/random-v0": {"matches_manifest": False}}}
+    write_record(record_path(results, "hopper-mixed", "reduced", 0), mismatched)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    assert "| bc | 80.0 ± 0.0 (n=1) |" in text and "| x_y_z |" in text
+    skipped = text[text.index("## Skipped") :]
+    for name, why in [
+        ("string-reward", "uses_true_reward"),
+        ("no-score", "final"),
+        ("seed-text", "seed"),
+        ("task-slash", "task"),
+        ("nan-score", "final"),
+        ("reduced", "did not match"),
+    ]:
+        line = next(line for line in skipped.splitlines() if name in line)
+        assert why in line
+    assert "reduced" not in text[: text.index("## Skipped")]
