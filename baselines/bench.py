@@ -21,6 +21,7 @@ from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
 from offirl_bench.cli import add_threads_option, set_threads
 from offirl_bench.data import Transitions
 from offirl_bench.nn import fused_adam
+from offirl_bench.results import write_file_atomically
 from offirl_bench.threads import adapt_threads
 
 OBS_DIM, ACT_DIM, ROWS = 11, 3, 20_000
@@ -176,4 +177,4 @@ def _cmd(args) -> None:
             f"{row['matmul_gflops']:.0f} GFLOP/s)"
         )
     if args.out:
-        args.out.write_text(json.dumps(rows, indent=2) + "\n")
+        write_file_atomically(args.out, json.dumps(rows, indent=2) + "\n")

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from baselines.idle import IdleConfig, idle_batch, make_idle
-from offirl_bench.cli import add_threads_option, set_threads
+from offirl_bench.cli import add_threads_option, folder, set_threads
 from offirl_bench.data import load_offline_data
 from offirl_bench.dataset_builder import suite_datasets_dir
 from offirl_bench.errors import UserError
@@ -221,7 +221,7 @@ def register(commands) -> None:
     p.add_argument("--eval-every", type=int, default=1_000)
     p.add_argument("--starts", type=int, default=300, help="start states (and real samples) per MMD estimate")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("leaderboard") / "idle-mmd")
+    p.add_argument("--out", type=folder, default=Path("leaderboard") / "idle-mmd")
     add_threads_option(p)
     p.set_defaults(func=_cmd)
 

@@ -37,9 +37,24 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``offirl-bench eval: error: ...``) and exit 2."""
+
+    def error(self, message: str):
+        print(f"{self.prog}: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+
+def folder(raw: str) -> Path:
+    """An output folder named on the command line (an empty name is refused: it would mean the current one)."""
+    if not raw.strip():
+        raise argparse.ArgumentTypeError("an empty folder name; name the folder (use . for the current one)")
+    return Path(raw)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="offirl-bench", description="A benchmark suite for offline inverse reinforcement learning."
     )
     commands = parser.add_subparsers(dest="command", required=True)
@@ -73,7 +88,7 @@ def _add_eval(commands) -> None:
     )
     p.add_argument(
         "--out",
-        type=Path,
+        type=folder,
         default=DEFAULT_RESULTS_DIR,
         help=f"results folder (default {DEFAULT_RESULTS_DIR}; the published runs use {LEADERBOARD_RESULTS_DIR})",
     )
@@ -108,7 +123,7 @@ def _add_sweep(commands) -> None:
         metavar="KEY=VALUE",
         help="config overrides for every run of the grid",
     )
-    p.add_argument("--out", type=Path, default=DEFAULT_RESULTS_DIR)
+    p.add_argument("--out", type=folder, default=DEFAULT_RESULTS_DIR)
     p.add_argument("--workers", type=int, default=1, help="runs at a time (default 1)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (and Ray CPUs) per run (default 1)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
@@ -120,7 +135,7 @@ def _add_sweep(commands) -> None:
 def _add_leaderboard(commands) -> None:
     p = commands.add_parser("leaderboard", help="regenerate LEADERBOARD.md and figures from run records")
     p.add_argument("--results", type=Path, default=LEADERBOARD_RESULTS_DIR)
-    p.add_argument("--out", type=Path, default=Path("leaderboard"))
+    p.add_argument("--out", type=folder, default=Path("leaderboard"))
     p.set_defaults(func=cmd_leaderboard)
 
 
@@ -132,7 +147,12 @@ def _add_datasets(commands) -> None:
     build.add_argument(
         "--kind", action="append", choices=["expert", "medium", "random"], help="only these kinds (repeatable)"
     )
-    build.add_argument("--steps", type=int, help="build smaller copies of at most this many transitions")
+    build.add_argument(
+        "--steps",
+        type=int,
+        help="build smaller copies: at most this many transitions (the expert "
+        "recipe is counted in episodes, so there it is at most this many episodes)",
+    )
     build.add_argument("--force", action="store_true", help="rebuild datasets that already exist")
     add_threads_option(build, default="1")
     build.set_defaults(func=cmd_datasets_build)
@@ -279,6 +299,8 @@ def cmd_datasets_build(args) -> None:
 
     from offirl_bench.dataset_builder import build_env_datasets, load_recipes
 
+    if args.steps is not None and args.steps < 1:
+        raise UserError(f"--steps must be at least 1, got {args.steps}")
     set_threads(args)
     recipes = load_recipes()
     envs = sorted({r.dataset_id.split("/")[1] for r in recipes.values()}) if args.env == "all" else [args.env]

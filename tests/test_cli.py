@@ -402,3 +402,36 @@ def test_a_run_that_fails_after_training_keeps_what_it_had(tiny_suite, tmp_path,
     failed = json.loads((tmp_path / "out" / "hopper-mixed" / "nanagent" / "failed-seed-0.json").read_text())
     assert failed["status"] == "failed" and "non-finite" in failed["error"]
     assert not (tmp_path / "out" / "hopper-mixed" / "nanagent" / "seed-0.json").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["tasks", "--bogus"], "unrecognized arguments"),
+        (["agents", "--show", "bcc"], "unknown agent"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--out", ""], "empty folder name"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--device", "tpu"], "invalid choice"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--set", "mode"], "key=value"),
+        (["sweep", "--grid", "/nonexistent/grid.toml"], "cannot read grid"),
+        (["sweep", "--agents", "bc", "--tasks", "hopper-mixed", "--workers", "0", "--out", "x"], "at least 1"),
+        (["sweep", "--agents", "bc", "--tasks", "hoper-mixed", "--dry-run"], "did you mean hopper-mixed"),
+        (["leaderboard", "--out", ""], "empty folder name"),
+        (["datasets", "build", "--env", "pendulum"], "invalid choice"),
+        (["datasets", "build", "--env", "hopper", "--steps", "0"], "at least 1"),
+        (["datasets", "build", "--env", "hopper", "--threads", "zero"], "--threads"),
+        (["idle-mmd", "--updates", "-1"], "--updates"),
+        (["idle-mmd", "--discount", "1.5"], "--discount"),
+        (["idle-mmd", "--task", "hoper-mixed"], "did you mean hopper-mixed"),
+        (["bench", "--threads", "-2"], "--threads"),
+    ],
+)
+def test_every_subcommand_answers_bad_input_in_one_line(tiny_suite, args, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = run_cli(*args)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not any(tmp_path.iterdir()), "nothing is written"
