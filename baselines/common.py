@@ -12,6 +12,7 @@ from torch import nn
 from offirl_bench.data import OfflineData
 from offirl_bench.errors import UserError
 from offirl_bench.nn import resolve_device
+from offirl_bench.results import save_torch_atomically
 
 
 class TorchAgent:
@@ -63,7 +64,7 @@ class TorchAgent:
 
     def save(self, path: Path) -> None:
         """Write the config, the data dimensions and every module's weights."""
-        torch.save(
+        save_torch_atomically(
             {
                 "config": dataclasses.asdict(self.config),
                 "dims": self.dims,

@@ -1,4 +1,6 @@
-"""Learned costs: the cost network and the agents that hand ``-cost`` to the COMBO learner."""
+"""Learned costs: the cost network and the agents that hand a reward made from it to the COMBO learner.
+
+The reward forms and the absorbing state follow ``docs/ALGORITHMS.md`` ("From cost to reward")."""
 
 from __future__ import annotations
 

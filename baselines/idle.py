@@ -3,7 +3,7 @@
 The evaluation function ``E(s+, a+ | s) in (0, 1)`` is a classifier whose odds
 ``E / (1 - E)`` converge to ``rho(s+, a+ | s) / P_D(s+, a+)``; the generator
 ``G(s)`` is a diagonal Gaussian over ``(s+, a+)`` trained to fool it. Losses
-follow ALGORITHMS.md, which corrects the paper's signs and restores the factor
+follow ``docs/ALGORITHMS.md`` (section "Idle"), which corrects the paper's signs and restores the factor
 ``g`` in front of ``w_c`` (C-learning's fixed point). Networks work on
 standardised states and actions; :meth:`Idle.generate` returns raw ones.
 """

@@ -10,6 +10,7 @@ be picked afterwards from the training curve.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import sys
 import time
@@ -23,7 +24,7 @@ import torch
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import save_actor
-from offirl_bench.results import save_figure_atomically, save_torch_atomically
+from offirl_bench.results import save_figure_atomically, save_torch_atomically, write_file_atomically
 from offirl_bench.sac import SAC, SACConfig
 from offirl_bench.threads import ProgressBar
 
@@ -196,12 +197,12 @@ def _evaluate_and_checkpoint(env_id, sac, buffer, generator, progress, config, w
 
 
 def _append_curve(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CURVE_FIELDS)
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=CURVE_FIELDS, lineterminator="\n")
+    if not path.exists():
+        writer.writeheader()
+    writer.writerow(row)
+    write_file_atomically(path, (path.read_text() if path.exists() else "") + text.getvalue())
 
 
 def _save_state(path: Path, sac, buffer, generator, progress, config) -> None:
@@ -269,7 +270,7 @@ def pick_policies(env: str, env_id: str, workdir: Path, datasets_dir: Path, seed
         },
     }
     (datasets_dir / "recipes").mkdir(exist_ok=True)
-    (datasets_dir / "recipes" / f"{env}.json").write_text(json.dumps(recipe, indent=2) + "\n")
+    write_file_atomically(datasets_dir / "recipes" / f"{env}.json", json.dumps(recipe, indent=2) + "\n")
     return {"expert": expert, "medium": medium}
 
 
@@ -287,7 +288,7 @@ def _copy_idle_policies(rows: list[dict], expert: dict, workdir: Path, target: P
         name = f"step-{row['step']:07d}"
         shutil.copyfile(workdir / "actors" / row["actor"], target / f"{name}.pt")
         listed.append({"name": name, "file": f"{name}.pt", "return": row["eval_return"]})
-    (target / "policies.json").write_text(json.dumps(listed, indent=2) + "\n")
+    write_file_atomically(target / "policies.json", json.dumps(listed, indent=2) + "\n")
 
 
 def plot_curve(rows: list[dict], expert: dict, medium: dict, env_id: str, path: Path) -> None:

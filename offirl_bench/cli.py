@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
 import sys
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -24,6 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, _interrupted)  # a scheduler's kill ends a run as Ctrl-C does
     try:
         return args.func(args) or 0
     except UserError as exc:
@@ -50,6 +52,10 @@ def folder(raw: str) -> Path:
     if not raw.strip():
         raise argparse.ArgumentTypeError("an empty folder name; name the folder (use . for the current one)")
     return Path(raw)
+
+
+def _interrupted(signum, frame):
+    raise KeyboardInterrupt
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -411,7 +411,7 @@ def write_card(env: str, entries: dict, datasets_dir: Path | None = None) -> Pat
         "",
     ]
     path = cards / f"{env}.md"
-    path.write_text("\n".join(lines))
+    write_file_atomically(path, "\n".join(lines))
     return path
 
 

@@ -13,6 +13,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from offirl_bench.results import save_torch_atomically
+
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
 
@@ -151,7 +153,7 @@ class SquashedGaussianActor(nn.Module):
 
 def save_actor(actor: SquashedGaussianActor, path, **extra) -> None:
     """Save an actor as plain tensors and numbers, loadable with ``weights_only=True``."""
-    torch.save({"spec": actor.spec(), "state_dict": actor.state_dict(), **extra}, path)
+    save_torch_atomically({"spec": actor.spec(), "state_dict": actor.state_dict(), **extra}, path)
 
 
 def load_actor(path, device: str | torch.device = "cpu") -> tuple[SquashedGaussianActor, dict]:

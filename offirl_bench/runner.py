@@ -148,6 +148,8 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         agent.fit(data, logger=logger)
     except SystemExit as exc:
         raise UserError(f"{request.agent}'s fit() called sys.exit({exc.code!r}); the run has no record") from None
+    except UserError as exc:  # a curve point found act() broken, say: the checkpoint is kept
+        raise UserError(f"{request.agent}: {exc}") from exc
     finally:
         logger.close()
     record = {
@@ -187,7 +189,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         failed = planned.path.with_name(f"failed-{planned.path.name}")
         write_record(failed, {**record, "status": "failed", "error": f"{type(exc).__name__}: {exc}"})
         message = exc if isinstance(exc, UserError) else f"{type(exc).__name__}: {exc}"
-        raise UserError(f"the run failed after training ({message}); what it had is in {failed}") from exc
+        raise UserError(f"{request.agent} failed after training ({message}); what it had is in {failed}") from exc
     write_record(planned.path, record)
     return record
 

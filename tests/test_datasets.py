@@ -207,3 +207,17 @@ def test_a_malformed_manifest_is_one_line(empty_store, capsys):
     assert main(["datasets", "verify"]) == 2
     err = capsys.readouterr().err.strip()
     assert "manifest" in err and len(err.splitlines()) == 1
+
+
+def test_verify_checks_every_dataset_and_a_truncated_one_is_one_line(empty_store, capsys):
+    from minari.storage import get_dataset_path
+
+    from offirl_bench.cli import main
+
+    _built_store(empty_store)
+    hdf5 = get_dataset_path("offirl/hopper/medium-v0") / "data" / "main_data.hdf5"
+    hdf5.write_bytes(hdf5.read_bytes()[:1000])
+    capsys.readouterr()
+    assert main(["datasets", "verify"]) == 1
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and "UNREADABLE" in lines[1] and lines[0].endswith("ok") and lines[2].endswith("ok")
