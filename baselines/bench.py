@@ -20,6 +20,7 @@ from baselines.combo import ComboConfig, ComboLearner
 from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
 from offirl_bench.cli import add_threads_option, set_threads
 from offirl_bench.data import Transitions
+from offirl_bench.errors import UserError
 from offirl_bench.nn import fused_adam
 from offirl_bench.results import write_file_atomically
 from offirl_bench.threads import adapt_threads
@@ -165,6 +166,8 @@ def register(commands) -> None:
 
 
 def _cmd(args) -> None:
+    if args.repeats < 1:
+        raise UserError(f"--repeats must be at least 1, got {args.repeats}")
     set_threads(args)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads (--threads {args.threads})")
     rows = []

@@ -248,6 +248,8 @@ def pick_policies(env: str, env_id: str, workdir: Path, datasets_dir: Path, seed
     and write the recipe ``datasets/recipes/<env>.json``."""
     import shutil
 
+    if not (workdir / "curve.csv").exists():
+        raise UserError(f"{workdir} holds no training run (no curve.csv); run datasets train-policy first")
     rows = read_curve(workdir / "curve.csv")
     if len(rows) < 2:
         raise UserError(f"{workdir / 'curve.csv'} has fewer than two evaluations; train longer first")

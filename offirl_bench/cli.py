@@ -242,13 +242,13 @@ def _show_agent(cls) -> None:
 
 def cmd_eval(args) -> None:
     """Run one record per seed and print each summary."""
-    from offirl_bench.runner import RunRequest, run
+    from offirl_bench.runner import RunRequest, plan, run
 
-    if any(seed < 0 for seed in args.seed):
-        raise UserError(f"--seed takes whole numbers >= 0, got {' '.join(map(str, args.seed))}")
+    if any(seed < 0 for seed in args.seed) or len(set(args.seed)) < len(args.seed):
+        raise UserError(f"--seed takes distinct whole numbers >= 0, got {' '.join(map(str, args.seed))}")
     set_threads(args)
-    for seed in args.seed:
-        request = RunRequest(
+    requests = [
+        RunRequest(
             agent=args.agent,
             task=args.task,
             seed=seed,
@@ -262,10 +262,18 @@ def cmd_eval(args) -> None:
             use_cache=not args.no_cache,
             eval_every=args.eval_every,
         )
+        for seed in args.seed
+    ]
+    for request in requests:  # every seed's record is checked before the first one trains
+        path = plan(request).path
+        if path.exists() and not (request.resume or request.overwrite):
+            raise UserError(f"{path} exists; pass --overwrite to replace it (--resume skips finished runs)")
+    for request in requests:
         path, record = run(request)
         final = record["final"]
         print(
-            f"{record['task']}  {record['label']}  seed {seed}: normalised score {final['normalized_score']:.1f} "
+            f"{record['task']}  {record['label']}  seed {request.seed}: "
+            f"normalised score {final['normalized_score']:.1f} "
             f"(return {final['mean_return']:.1f} ± {final['std_return']:.1f} over {len(final['returns'])} episodes)"
             f"  -> {path}"
         )
@@ -381,6 +389,8 @@ def cmd_train_policy(args) -> None:
     from offirl_bench.behaviour import PolicyTrainingConfig, train_policy
     from offirl_bench.nn import resolve_device
 
+    if args.total_steps < 1 or args.start_steps < 0 or args.eval_every < 1 or args.seed < 0:
+        raise UserError("train-policy needs --total-steps and --eval-every >= 1, --start-steps and --seed >= 0")
     set_threads(args)
     workdir = args.workdir or POLICY_WORKDIR / args.env
     config = PolicyTrainingConfig(

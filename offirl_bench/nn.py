@@ -23,6 +23,10 @@ def resolve_device(name: str = "auto") -> torch.device:
     """Turn ``auto``, ``cpu`` or ``cuda`` into a torch device (``auto`` takes CUDA when present)."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        from offirl_bench.errors import UserError
+
+        raise UserError("--device cuda, but this torch has no CUDA device (use --device auto or cpu)")
     return torch.device(name)
 
 

@@ -423,6 +423,11 @@ def test_a_run_that_fails_after_training_keeps_what_it_had(tiny_suite, tmp_path,
         (["idle-mmd", "--discount", "1.5"], "--discount"),
         (["idle-mmd", "--task", "hoper-mixed"], "did you mean hopper-mixed"),
         (["bench", "--threads", "-2"], "--threads"),
+        (["bench", "--repeats", "0"], "--repeats"),
+        (["datasets", "pick-policies", "--env", "hopper", "--workdir", "/nonexistent"], "no training run"),
+        (["datasets", "train-policy", "--env", "hopper", "--total-steps", "-5"], "--total-steps"),
+        (["datasets", "train-policy", "--env", "hopper", "--eval-every", "0"], "--eval-every"),
+        (["eval", "--agent", "bc", "--task", "hopper-mixed", "--seed", "0", "0"], "distinct"),
     ],
 )
 def test_every_subcommand_answers_bad_input_in_one_line(tiny_suite, args, message, capsys, tmp_path, monkeypatch):
