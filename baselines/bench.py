@@ -80,11 +80,17 @@ def flops_of(step) -> int:
     return counter.get_total_flops()
 
 
-def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10):
+def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10, precision: str = "float32"):
     """One COMBO learner update at the given sizes (model rollouts every 1000 updates, as in the paper)."""
     data = synthetic_hopper_data()
     config = ComboConfig(
-        hidden=hidden, layers=layers, batch_size=batch, cql_samples=samples, rollout_every=1000, rollout_batch=5000
+        hidden=hidden,
+        layers=layers,
+        batch_size=batch,
+        cql_samples=samples,
+        rollout_every=1000,
+        rollout_batch=5000,
+        precision=precision,
     )
     model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(), with_reward=True)
     learner = ComboLearner(
@@ -122,6 +128,8 @@ def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 2
 CASES = {  # name: (the step's maker, the precision of its matrix products)
     "combo learner, paper sizes (3x64, batch 512, 10 actions)": (lambda: combo_learner_step(64, 3, 512), "float32"),
     "combo learner, 3x256, batch 256, 10 actions": (lambda: combo_learner_step(256, 3, 256), "float32"),
+    "combo learner, paper sizes, bfloat16": (lambda: combo_learner_step(64, 3, 512, precision="bfloat16"), "bfloat16"),
+    "combo learner, 3x256, bfloat16": (lambda: combo_learner_step(256, 3, 256, precision="bfloat16"), "bfloat16"),
     "dynamics, 7 x 4x200, batch 256 per member": (lambda: dynamics_step(200), "float32"),
     "dynamics, 7 x 4x256, batch 256 per member": (lambda: dynamics_step(256), "float32"),
     "dynamics, 7 x 4x200, bfloat16 hidden layers": (lambda: dynamics_step(200, precision="bfloat16"), "bfloat16"),

@@ -241,8 +241,9 @@ class CAMERON(LearnedCostAgent):
         for _ in range(self.config.cost_updates):
             policy = sample_rows(self.cost_buffer, self.config.cost_batch_size, g)
             expert = sample_rows(self.expert, self.config.cost_batch_size, g)
-            z_policy = self.cost_net.logits(policy["obs"], policy["action"])
-            z_expert = self.cost_net.logits(expert["obs"], expert["action"])
+            with self.learner.sac.autocast():
+                z_policy = self.cost_net.logits(policy["obs"], policy["action"])
+                z_expert = self.cost_net.logits(expert["obs"], expert["action"])
             loss = F.softplus(-z_policy).mean() + F.softplus(z_expert).mean()
             self.cost_opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -83,6 +83,9 @@ class ComboConfig:
     """Epochs without a 1% holdout improvement before stopping."""
     model_error_starts: int = 100
     """Start states of the 5-step model-error check against the real simulator (0 skips it)."""
+    precision: Precision = "float32"
+    """``float32``, or ``bfloat16`` for the learner's actor and critics and the cost network (autocast; float32
+    weights, optimiser state and losses). Not a default: see ``offirl-bench bench`` for its speed."""
     model_precision: Precision = "float32"
     """``float32``, or ``bfloat16`` for the ensemble's hidden-to-hidden layers (faster on CPUs with AMX and on GPUs)."""
 
@@ -218,6 +221,7 @@ class ComboLearner:
             critic_lr=config.lr,
             alpha_lr=config.lr,
             gamma=config.gamma,
+            precision=config.precision,
         )
         self.sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high)).to(
             device

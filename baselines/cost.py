@@ -30,7 +30,7 @@ class CostNetwork(nn.Module):
 
     def logits(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The cost before the sigmoid, shape ``(batch,)``."""
-        return self.net(torch.cat([obs, action], -1)).squeeze(-1)
+        return self.net(torch.cat([obs, action], -1)).squeeze(-1).float()
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.logits(obs, action))
@@ -142,10 +142,11 @@ class LearnedCostAgent(ModelBasedAgent):
         generator = self.learner.generator
         bar = logger.progress(self.config.cost_updates, f"{type(self).__name__} cost")
         for update in range(1, self.config.cost_updates + 1):
-            loss = self.cost_loss(
-                sample_rows(expert, self.config.cost_batch_size, generator),
-                sample_rows(exploratory, self.config.cost_batch_size, generator),
-            )
+            with self.learner.sac.autocast():
+                loss = self.cost_loss(
+                    sample_rows(expert, self.config.cost_batch_size, generator),
+                    sample_rows(exploratory, self.config.cost_batch_size, generator),
+                )
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()

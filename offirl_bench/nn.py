@@ -116,7 +116,7 @@ class SquashedGaussianActor(nn.Module):
 
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and log standard deviation of the pre-squash Gaussian."""
-        mean, log_std = self.trunk(obs).chunk(2, dim=-1)
+        mean, log_std = self.trunk(obs).float().chunk(2, dim=-1)  # float32 maths under a bfloat16 autocast
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:

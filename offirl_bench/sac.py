@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import nn
@@ -39,6 +40,9 @@ class SACConfig:
     """Polyak factor of the target critics."""
     init_alpha: float = 1.0
     """Initial entropy temperature."""
+    precision: Literal["float32", "bfloat16"] = "float32"
+    """``bfloat16`` runs the actor's and critics' layers under bfloat16 autocast (weights, optimiser state and
+    losses stay float32); faster on CPUs with AMX and on GPUs."""
 
 
 class SAC(nn.Module):
@@ -66,7 +70,7 @@ class SAC(nn.Module):
     def q_values(self, obs: torch.Tensor, action: torch.Tensor, target: bool = False) -> torch.Tensor:
         """Both critics' values, shape ``(2, batch)``; obs and action may carry a leading member axis."""
         net = self.critic_target if target else self.critic
-        return net(torch.cat([obs, action], dim=-1)).squeeze(-1)
+        return net(torch.cat([obs, action], dim=-1)).squeeze(-1).float()
 
     def update(
         self, batch: dict[str, torch.Tensor], critic_regulariser: CriticRegulariser | None = None
@@ -77,6 +81,15 @@ class SAC(nn.Module):
         ``critic_regulariser(sac, batch, q)`` may add a term to the critic loss
         (COMBO's conservative term); it returns the term and its metrics.
         """
+        with self.autocast():
+            return self._update(batch, critic_regulariser)
+
+    def autocast(self):
+        """The precision context of the networks' forward passes (a no-op at ``float32``)."""
+        device = self.log_alpha.device.type
+        return torch.autocast(device, dtype=torch.bfloat16, enabled=self.config.precision == "bfloat16")
+
+    def _update(self, batch: dict, critic_regulariser: CriticRegulariser | None) -> dict[str, torch.Tensor]:
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
             next_action, next_logp = self.actor.sample(batch["next_obs"])
