@@ -192,7 +192,7 @@ def test_unreadable_checkpoint_on_resume_is_one_line(tiny_suite, tmp_path, capsy
         == 2
     )
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith("offirl-bench: error: cannot read checkpoint")
+    assert err[-1].startswith("offirl-bench: error: bc: cannot read checkpoint")
 
 
 def test_train_policy_stops_at_the_return_asked_for(tmp_path):
