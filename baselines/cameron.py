@@ -160,6 +160,7 @@ class CAMERON(LearnedCostAgent):
             batch_size=c.idle_batch_size,
             lam=c.idle_lambda,
             generator_loss=c.idle_generator_loss,
+            precision=c.precision,
         )
 
     def policy_sample(self, states: torch.Tensor) -> torch.Tensor:

@@ -84,8 +84,8 @@ class ComboConfig:
     model_error_starts: int = 100
     """Start states of the 5-step model-error check against the real simulator (0 skips it)."""
     precision: Precision = "float32"
-    """``float32``, or ``bfloat16`` for the learner's actor and critics and the cost network (autocast; float32
-    weights, optimiser state and losses). Not a default: see ``offirl-bench bench`` for its speed."""
+    """``float32``, or ``bfloat16`` for the learner's actor and critics, the cost network and CAMERON's Idle
+    networks (autocast; float32 weights, optimiser state and losses). Not a default: see ``offirl-bench bench``."""
     model_precision: Precision = "float32"
     """``float32``, or ``bfloat16`` for the ensemble's hidden-to-hidden layers (faster on CPUs with AMX and on GPUs)."""
 

@@ -43,6 +43,8 @@ class IdleConfig:
     generator_loss: GeneratorLoss = "adversarial"
     """``adversarial``: the paper's ``-log E(G(s) | s)``, which is mode-seeking; ``weighted_mle``:
     ``-mean[w_d log G(s^, a^ | s)]``, maximum likelihood on data pairs weighted by E's odds (mass-covering)."""
+    precision: Literal["float32", "bfloat16"] = "float32"
+    """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
 
 class Idle(nn.Module):
@@ -78,14 +80,14 @@ class Idle(nn.Module):
 
     def logits(self, s: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
         """``log(E / (1 - E))`` for a standardised pair given a raw state, shape ``(batch,)``."""
-        return self.evaluator(torch.cat([self._state(s), pair], -1)).squeeze(-1)
+        return self.evaluator(torch.cat([self._state(s), pair], -1)).squeeze(-1).float()
 
     def log_ratio(self, s: torch.Tensor, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
         """``log(E / (1 - E))(s+, a+ | s)``: the estimate of ``log rho(s+, a+ | s) - log P_D(s+, a+)``."""
         return self.logits(s, self._pair(s_plus, a_plus))
 
     def _gaussian(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.generator_net(self._state(s)).chunk(2, -1)
+        mean, log_std = self.generator_net(self._state(s)).float().chunk(2, -1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def _sample_pair(self, s: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -118,6 +120,11 @@ class Idle(nn.Module):
         ``batch`` holds transitions ``s_t, s_t1, done``, future pairs ``s_plus, a_plus``,
         states ``s`` and pairs ``s_hat, a_hat``, all drawn from ``D``.
         """
+        bfloat16 = self.config.precision == "bfloat16"
+        with torch.autocast(batch["s"].device.type, dtype=torch.bfloat16, enabled=bfloat16):
+            return self._update(batch, policy, generator)
+
+    def _update(self, batch: dict, policy: PolicySampler, generator: torch.Generator | None) -> dict:
         g = self.config.discount
         s_t, s_t1, s = batch["s_t"], batch["s_t1"], batch["s"]
         future = self._pair(batch["s_plus"], batch["a_plus"])

@@ -128,3 +128,16 @@ def test_reward_forms_are_the_named_functions_of_the_cost(form, mixed_data, tmp_
     assert absorbing_reward(0.5, form) == pytest.approx({"minus_cost": -0.5, "gail": np.log(2), "airl": 0.0}[form])
     # the absorbing state is the worst a step can be: no visited pair's reward is below it
     assert absorbing_reward(1.0, form) <= reward.min().item()
+
+
+@pytest.mark.parametrize("name", ["combo", "cameron"])
+def test_bfloat16_learner_trains_and_acts_in_float32(name, mixed_data, tmp_path):
+    import dataclasses
+
+    cls = resolve_agent(name)
+    config = dataclasses.replace(make_config(cls.Config, "smoke"), precision="bfloat16")
+    agent = cls(config, seed=0, device="cpu")
+    logger = Logger(tmp_path, quiet=True)
+    agent.fit(mixed_data[cls.uses_true_reward], logger=logger)
+    actions = agent.act(mixed_data[False].expert.obs[:8])
+    assert actions.dtype == np.float32 and np.isfinite(actions).all()
