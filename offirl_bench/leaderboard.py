@@ -260,9 +260,18 @@ def _header(records: list[dict]) -> list[str]:
         "",
         "Scores are normalised: 0 is the random policy, 100 the expert (`100 * (R - ref_min) / (ref_max - ref_min)`),"
         " for the final policy of each run, evaluated under the task's fixed protocol. "
-        f"Rows marked {TRUE_REWARD_MARK} use the true reward (an upper bound, not an IRL agent).",
+        f"Rows marked {TRUE_REWARD_MARK} use the true reward (an upper bound, not an IRL agent). "
+        f"Budgets of the runs: {_budget_counts(records)} (a row named `agent@budget` ran that budget; "
+        "unmarked rows ran `standard`; `offirl-bench agents --show AGENT` prints each budget's values).",
         "",
     ]
+
+
+def _budget_counts(records: list[dict]) -> str:
+    counts: dict[str, int] = defaultdict(int)
+    for record in records:
+        counts[record["budget"]] += 1
+    return ", ".join(f"`{budget}` ({n} runs)" for budget, n in sorted(counts.items()))
 
 
 def _overall_section(rows: dict, envs: dict[str, list[str]], figures: Path) -> list[str]:
