@@ -7,11 +7,11 @@ from typing import ClassVar
 
 import torch
 
-from baselines.common import TorchAgent, sample_rows, to_tensors
+from baselines.common import TorchAgent, actor_for, sample_rows, to_tensors
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
-from offirl_bench.nn import SquashedGaussianActor, fused_adam
+from offirl_bench.nn import fused_adam
 
 
 @dataclass
@@ -56,14 +56,7 @@ class BC(TorchAgent):
     def build(self, dims: dict) -> None:
         """The actor, sized from the data."""
         self.dims = dims
-        self.actor = SquashedGaussianActor(
-            dims["obs_dim"],
-            dims["act_dim"],
-            self.config.hidden,
-            self.config.layers,
-            torch.tensor(dims["action_low"]),
-            torch.tensor(dims["action_high"]),
-        ).to(self.device)
+        self.actor = actor_for(dims, self.config.hidden, self.config.layers, self.device)
         self.optimiser = fused_adam(self.actor.parameters(), self.config.lr)
 
     def modules(self) -> dict:

@@ -17,13 +17,12 @@ from typing import ClassVar
 
 import torch
 
-from baselines.common import TorchAgent, sample_rows
+from baselines.common import TorchAgent, actor_for, sample_rows
 from baselines.dynamics import DynamicsConfig, Precision, cached_dynamics, rollout_error
 from baselines.termination import termination_fn
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, FRACTION, NON_NEGATIVE, POSITIVE, Bound
 from offirl_bench.data import OfflineData, Transitions
 from offirl_bench.logger import Logger
-from offirl_bench.nn import SquashedGaussianActor
 from offirl_bench.sac import SAC, SACConfig
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
@@ -354,14 +353,7 @@ class ModelBasedAgent(TorchAgent):
     def build(self, dims: dict) -> None:
         """An actor of the learner's shape (``fit`` replaces it with the learner's own)."""
         self.dims = dims
-        self.actor = SquashedGaussianActor(
-            dims["obs_dim"],
-            dims["act_dim"],
-            self.config.hidden,
-            self.config.layers,
-            torch.tensor(dims["action_low"]),
-            torch.tensor(dims["action_high"]),
-        ).to(self.device)
+        self.actor = actor_for(dims, self.config.hidden, self.config.layers, self.device)
 
     def modules(self) -> dict:
         """The actor."""

@@ -11,7 +11,7 @@ from torch import nn
 
 from offirl_bench.data import OfflineData
 from offirl_bench.errors import UserError
-from offirl_bench.nn import resolve_device
+from offirl_bench.nn import SquashedGaussianActor, resolve_device
 from offirl_bench.results import save_torch_atomically
 
 
@@ -86,6 +86,12 @@ class TorchAgent:
         except Exception as exc:
             raise UserError(f"cannot load agent checkpoint {path}: {type(exc).__name__}: {exc}") from exc
         return agent
+
+
+def actor_for(dims: dict, hidden: int, layers: int, device: torch.device) -> SquashedGaussianActor:
+    """A squashed-Gaussian actor for the data's sizes and action bounds, on ``device``."""
+    low, high = torch.tensor(dims["action_low"]), torch.tensor(dims["action_high"])
+    return SquashedGaussianActor(dims["obs_dim"], dims["act_dim"], hidden, layers, low, high).to(device)
 
 
 def data_dims(data: OfflineData) -> dict:

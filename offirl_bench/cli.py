@@ -83,15 +83,7 @@ def _add_eval(commands) -> None:
     p.add_argument("--task", required=True)
     p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (one run record each)")
     p.add_argument("--budget", default="standard", help="smoke, standard or paper")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        nargs="+",
-        action="extend",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override config fields (--set a=1 b=2, or repeated)",
-    )
+    add_overrides_option(p, "override config fields (--set a=1 b=2, or repeated)")
     p.add_argument(
         "--out",
         type=folder,
@@ -120,15 +112,7 @@ def _add_sweep(commands) -> None:
     p.add_argument("--tasks", nargs="+", metavar="TASK")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="SEED")
     p.add_argument("--budget", default="standard")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        nargs="+",
-        action="extend",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config overrides for every run of the grid",
-    )
+    add_overrides_option(p, "config overrides for every run of the grid (--set a=1 b=2, or repeated)")
     p.add_argument("--out", type=folder, default=DEFAULT_RESULTS_DIR)
     p.add_argument("--workers", type=int, default=1, help="runs at a time (default 1)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (and Ray CPUs) per run (default 1)")
@@ -188,6 +172,13 @@ def _add_datasets(commands) -> None:
     pick.add_argument("--env", required=True, choices=list(ENVIRONMENTS))
     pick.add_argument("--workdir", type=Path)
     pick.set_defaults(func=cmd_pick_policies)
+
+
+def add_overrides_option(parser, help_text: str) -> None:
+    """The ``--set KEY=VALUE ...`` option (several pairs per flag, and repeatable)."""
+    parser.add_argument(
+        "--set", dest="overrides", nargs="+", action="extend", default=[], metavar="KEY=VALUE", help=help_text
+    )
 
 
 def add_threads_option(parser, default: str = "auto") -> None:

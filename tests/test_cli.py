@@ -18,6 +18,16 @@ EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "linear_agent.py
 REFERENCE = EXAMPLE.parent / "reference_policies.py"
 
 
+def agent_file(path: Path, name: str, fit: str, act: str, imports: str = "") -> Path:
+    """A user agent in a file of its own: ``fit`` runs one statement, ``act`` returns one expression."""
+    header = "import numpy as np\n" + (f"import {imports}\n" if imports else "")
+    path.write_text(
+        f"{header}class {name}:\n    def fit(self, data, *, logger):\n        {fit}\n"
+        f"    def act(self, obs):\n        return {act}\n"
+    )
+    return path
+
+
 def run_cli(*args):
     return main([str(a) for a in args])
 
@@ -285,11 +295,7 @@ def test_one_set_takes_several_pairs(tiny_suite, tmp_path):
 
 
 def test_an_agent_that_exits_from_fit_does_not_end_the_run_with_0(tiny_suite, tmp_path, capsys):
-    agent = tmp_path / "quitter.py"
-    agent.write_text(
-        "import sys\nclass Quitter:\n    def fit(self, data, *, logger):\n        sys.exit(0)\n"
-        "    def act(self, obs):\n        return obs[:, :3]\n"
-    )
+    agent = agent_file(tmp_path / "quitter.py", "Quitter", fit="sys.exit(0)", act="obs[:, :3]", imports="sys")
     assert run_cli("eval", "--agent", f"{agent}:Quitter", "--task", "hopper-mixed", "--out", tmp_path / "out") == 2
     assert "sys.exit(0)" in capsys.readouterr().err
     assert not list((tmp_path / "out").rglob("seed-*.json"))
@@ -353,11 +359,7 @@ def test_a_run_killed_part_way_resumes_to_the_same_record_and_metrics(tiny_suite
 
 
 def test_a_second_run_of_the_same_record_refuses_while_the_first_is_alive(tiny_suite, tmp_path):
-    sleeper = tmp_path / "sleeper.py"
-    sleeper.write_text(
-        "import time\nclass Sleeper:\n    def fit(self, data, *, logger):\n        time.sleep(20)\n"
-        "    def act(self, obs):\n        return obs[:, :3] * 0\n"
-    )
+    sleeper = agent_file(tmp_path / "sleeper.py", "Sleeper", fit="time.sleep(20)", act="obs[:, :3] * 0", imports="time")
     args = [
         sys.executable,
         "-m",
@@ -391,11 +393,7 @@ def test_a_second_run_of_the_same_record_refuses_while_the_first_is_alive(tiny_s
 
 
 def test_a_run_that_fails_after_training_keeps_what_it_had(tiny_suite, tmp_path, capsys):
-    agent = tmp_path / "nan_agent.py"
-    agent.write_text(
-        "import numpy as np\nclass NanAgent:\n    def fit(self, data, *, logger):\n        pass\n"
-        "    def act(self, obs):\n        return np.full((len(obs), 3), np.nan)\n"
-    )
+    agent = agent_file(tmp_path / "nan_agent.py", "NanAgent", fit="pass", act="np.full((len(obs), 3), np.nan)")
     assert run_cli("eval", "--agent", f"{agent}:NanAgent", "--task", "hopper-mixed", "--out", tmp_path / "out") == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "non-finite" in err and "failed-seed-0.json" in err
