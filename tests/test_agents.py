@@ -53,7 +53,7 @@ def test_agent_conformance(name, mixed_data, tmp_path):
 
 
 def test_reference_agents_are_registered():
-    assert {"bc"} <= set(AGENTS)
+    assert {"bc", "combo", "oril", "tgr", "cameron"} <= set(AGENTS)
     assert not uses_true_reward(resolve_agent("bc"))
 
 
@@ -141,3 +141,18 @@ def test_bfloat16_learner_trains_and_acts_in_float32(name, mixed_data, tmp_path)
     agent.fit(mixed_data[cls.uses_true_reward], logger=logger)
     actions = agent.act(mixed_data[False].expert.obs[:8])
     assert actions.dtype == np.float32 and np.isfinite(actions).all()
+
+
+@pytest.mark.parametrize(
+    "scores, positive, auc",
+    [
+        ([0.9, 0.8, 0.2, 0.1], [True, True, False, False], 1.0),  # perfect ranking
+        ([0.1, 0.2, 0.8, 0.9], [True, True, False, False], 0.0),  # perfectly wrong
+        ([0.9, 0.2, 0.8, 0.1], [True, True, False, False], 0.75),  # 3 of the 4 (positive, negative) pairs in order
+        ([0.5, 0.5, 0.5, 0.5], [True, False, True, False], 0.5),  # all ties count half
+    ],
+)
+def test_roc_auc_on_hand_computed_cases(scores, positive, auc):
+    from offirl_bench.reward_quality import roc_auc
+
+    assert roc_auc(np.array(scores), np.array(positive)) == pytest.approx(auc)
