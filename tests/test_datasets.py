@@ -221,3 +221,44 @@ def test_verify_checks_every_dataset_and_a_truncated_one_is_one_line(empty_store
     assert main(["datasets", "verify"]) == 1
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and "UNREADABLE" in lines[1] and lines[0].endswith("ok") and lines[2].endswith("ok")
+
+
+SENTINEL = 7777.125
+"""A reward no Hopper transition can have (exactly representable in float32 and float64)."""
+
+
+def test_no_array_handed_to_an_agent_that_does_not_declare_it_carries_the_reward(empty_store):
+    """Datasets whose every reward is a sentinel: only ``with_rewards=True`` may hand it out, anywhere."""
+    import dataclasses
+
+    from offirl_bench.dataset_builder import collect_episodes
+    from offirl_bench.tasks import TaskSpec
+
+    def act(obs):
+        return np.zeros((len(obs), 3), dtype=np.float32)
+
+    for kind, seed in (("expert", 1), ("medium", 2)):
+        buffers = collect_episodes(act, "Hopper-v5", seed, episodes=12)
+        buffers = [dataclasses.replace(b, rewards=np.full(len(b.rewards), SENTINEL)) for b in buffers]
+        minari.create_dataset_from_buffers(
+            dataset_id=f"sentinel/hopper/{kind}-v0",
+            buffer=buffers,
+            env="Hopper-v5",
+            eval_env="Hopper-v5",
+            algorithm_name="sentinel",
+        )
+    task = TaskSpec(
+        id="sentinel",
+        env_id="Hopper-v5",
+        expert_dataset="sentinel/hopper/expert-v0",
+        exploratory_datasets=("sentinel/hopper/medium-v0",),
+        ref_min_score=0.0,
+        ref_max_score=1.0,
+    )
+    hidden = load_offline_data(task, with_rewards=False)
+    for part in (hidden.expert, hidden.exploratory):
+        for f in dataclasses.fields(part):
+            value = getattr(part, f.name)
+            assert value is None or not np.isin(np.float32(SENTINEL), np.asarray(value, dtype=np.float32)).any(), f.name
+    shown = load_offline_data(task, with_rewards=True)
+    assert (shown.exploratory.reward == SENTINEL).all() and shown.has_rewards and not hidden.has_rewards
