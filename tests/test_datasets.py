@@ -246,6 +246,10 @@ def test_no_array_handed_to_an_agent_that_does_not_declare_it_carries_the_reward
             env="Hopper-v5",
             eval_env="Hopper-v5",
             algorithm_name="sentinel",
+            description="sentinel rewards",
+            author="tests",
+            author_email="tests@example.org",
+            code_permalink="https://example.org",
         )
     task = TaskSpec(
         id="sentinel",
