@@ -218,8 +218,20 @@ def _start_local(run: SweepRun, record: Path, out_dir: Path, threads: int, say):
             stderr=subprocess.STDOUT,
             env=_child_env(),
             start_new_session=True,
+            preexec_fn=_interrupt_when_the_sweep_dies,
         )
     return process, time.perf_counter()
+
+
+def _interrupt_when_the_sweep_dies() -> None:
+    """In a worker, before it starts: ask Linux to send it SIGINT if the sweep dies (even by SIGKILL), so that it
+    stops as on Ctrl-C, keeping its checkpoint, instead of running on unseen. Elsewhere, nothing."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _stop(running, say) -> None:

@@ -66,6 +66,26 @@ def test_an_interrupted_sweep_keeps_its_records_and_a_rerun_finishes_only_the_re
     assert all(final[name] == returns for name, returns in local_sweep["kept"].items())
 
 
+def test_a_sweep_killed_outright_takes_its_workers_with_it_and_a_rerun_finishes(tiny_suite, tmp_path):
+    grid = ["--agents", "bc", "combo", "--tasks", "hopper-mixed", "--seeds", "0", "--budget", "smoke"]
+    command = [sys.executable, "-m", "offirl_bench.cli", "sweep", *grid, "--out", str(tmp_path), "--workers", "1"]
+    sweep = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 300
+    while not list(tmp_path.rglob("seed-*.json")) and time.time() < deadline:
+        time.sleep(0.1)
+    while not (tmp_path / "hopper-mixed" / "combo@smoke" / "seed-0").exists() and time.time() < deadline:
+        time.sleep(0.1)
+    os.killpg(sweep.pid, signal.SIGKILL)
+    sweep.wait()
+    lock = tmp_path / "hopper-mixed" / "combo@smoke" / "seed-0" / "run.lock"
+    while lock.exists() and time.time() < deadline:  # the orphaned worker was interrupted and let go
+        time.sleep(0.1)
+    assert not lock.exists()
+    rerun = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    assert "1 done, 1 skipped, 0 failed" in rerun.stdout
+
+
 def test_dry_run_lists_the_grid_and_what_is_done(local_sweep, capsys):
     assert main(["sweep", *GRID, "--out", str(local_sweep["out"]), "--dry-run"]) == 0
     out = capsys.readouterr().out
