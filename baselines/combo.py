@@ -45,6 +45,10 @@ class ComboConfig:
     """Discount factor."""
     real_fraction: float = 0.5
     """Fraction ``f`` of each batch drawn from the data; the rest from model rollouts."""
+    expert_fraction: float = -1.0
+    """Share of the batch's real rows drawn from the expert demonstrations ``D_E``; negative: none set apart, the
+    real rows are uniform over ``D`` (COMBO's and the paper's rule; the 10 expert episodes are then about 0.5% of
+    the real rows on the mixed tasks)."""
     beta: float = -1.0
     """Weight of the conservative term; negative means the paper's value for the environment (5 Hopper/Ant,
     1 HalfCheetah)."""
@@ -144,6 +148,7 @@ class ComboConfig:
         "gamma": DISCOUNT,
         "real_fraction": FRACTION,
         "beta": Bound(-1),
+        "expert_fraction": Bound(-1, 1),
     }
 
     def dynamics(self) -> DynamicsConfig:
@@ -210,8 +215,11 @@ class ComboLearner:
         action_high,
         generator: torch.Generator,
         device: torch.device,
+        expert_rows: int = 0,
     ):
+        """``real`` is ``D`` with its first ``expert_rows`` rows the expert's (as :meth:`OfflineData.all` puts them)."""
         self.config, self.dynamics, self.generator, self.device = config, dynamics, generator, device
+        self.expert_rows = expert_rows
         obs_dim, act_dim = real.obs.shape[1], real.action.shape[1]
         sac_config = SACConfig(
             hidden=config.hidden,
@@ -285,7 +293,7 @@ class ComboLearner:
         if self.config.rollout_every and self.updates % self.config.rollout_every == 0:
             self.rollout()
         n_real = int(round(self.config.batch_size * self.config.real_fraction))
-        real = sample_rows(self.real, n_real, self.generator)
+        real = self.sample_real(n_real)
         fake = self.model_buffer.sample(self.config.batch_size - n_real, self.generator)
         batch = {k: torch.cat([real[k], fake[k]]) for k in ("obs", "action", "next_obs", "done")}
         if "true_reward" in real:
@@ -294,6 +302,18 @@ class ComboLearner:
         self._n_real = n_real
         self.updates += 1
         return self.sac.update(batch, critic_regulariser=self.conservative_term)
+
+    def sample_real(self, n: int) -> dict[str, torch.Tensor]:
+        """``n`` real rows: uniform over ``D``, or with ``expert_fraction`` of them from ``D_E``."""
+        fraction = self.config.expert_fraction
+        if fraction < 0 or self.expert_rows == 0:
+            return sample_rows(self.real, n, self.generator)
+        n_expert = int(round(n * fraction))
+        size = len(self.real["obs"])
+        expert = torch.randint(self.expert_rows, (n_expert,), generator=self.generator, device=self.device)
+        other = torch.randint(self.expert_rows, size, (n - n_expert,), generator=self.generator, device=self.device)
+        idx = torch.cat([expert, other])
+        return {k: v[idx] for k, v in self.real.items()}
 
     def conservative_term(self, sac: SAC, batch: dict, q: torch.Tensor) -> tuple[torch.Tensor, dict]:
         """``beta * (logsumexp_a Q(s_model, a) - mean Q(s, a)_data)`` per critic, summed (CQL(H))."""
@@ -381,7 +401,15 @@ class ModelBasedAgent(TorchAgent):
         self.model_report["wall_s"] = time.perf_counter() - started
         torch.manual_seed(self.seed + 1)  # the same learner whether the ensemble was trained or cached
         self.learner = ComboLearner(
-            self.config, everything, self.model, data.env_id, data.action_low, data.action_high, generator, self.device
+            self.config,
+            everything,
+            self.model,
+            data.env_id,
+            data.action_low,
+            data.action_high,
+            generator,
+            self.device,
+            expert_rows=len(data.expert),
         )
         self.actor = self.learner.sac.actor
         checkpoint = logger.load_checkpoint()

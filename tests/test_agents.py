@@ -156,3 +156,34 @@ def test_roc_auc_on_hand_computed_cases(scores, positive, auc):
     from offirl_bench.reward_quality import roc_auc
 
     assert roc_auc(np.array(scores), np.array(positive)) == pytest.approx(auc)
+
+
+def test_expert_fraction_sets_apart_that_share_of_the_real_rows():
+    import dataclasses
+
+    import torch
+
+    from baselines.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data
+    from baselines.combo import ComboConfig, ComboLearner
+    from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+
+    data = synthetic_hopper_data(rows=1000)
+    data.obs[:100, 0] = 1000.0  # the first 100 rows stand for D_E
+    model = DynamicsEnsemble(
+        OBS_DIM, ACT_DIM, DynamicsConfig(members=2, elites=1, hidden=8, layers=1), with_reward=True
+    )
+    for fraction, expected in ((0.25, 16), (-1.0, None)):
+        config = dataclasses.replace(make_config(ComboConfig, "smoke"), expert_fraction=fraction)
+        learner = ComboLearner(
+            config,
+            data,
+            model,
+            "Hopper-v5",
+            -np.ones(ACT_DIM),
+            np.ones(ACT_DIM),
+            torch.Generator().manual_seed(0),
+            torch.device("cpu"),
+            expert_rows=100,
+        )
+        from_expert = int((learner.sample_real(64)["obs"][:, 0] == 1000.0).sum())
+        assert from_expert == expected if expected is not None else from_expert < 16
