@@ -7,6 +7,7 @@ bootstrap interval, computed with rliable (Agarwal et al. 2021).
 
 from __future__ import annotations
 
+import sys
 from collections import defaultdict
 from contextlib import contextmanager
 from pathlib import Path
@@ -238,6 +239,12 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
     lines += _ablation_section(rows, figures)
     lines += _curves_section(rows, figures)
     lines += _skipped_section(skipped, results_dir)
+    if skipped:
+        print(
+            f"offirl-bench: {len(skipped)} files under {results_dir} were not used; the Skipped section of "
+            "LEADERBOARD.md says why",
+            file=sys.stderr,
+        )
     return write_file_atomically(Path(out_dir) / "LEADERBOARD.md", "\n".join(lines) + "\n")
 
 
