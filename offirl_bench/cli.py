@@ -26,6 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     signal.signal(signal.SIGTERM, _interrupted)  # a scheduler's kill ends a run as Ctrl-C does
+    # and Ctrl-C itself, even where the shell started us with SIGINT ignored (a background job of a script)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.func(args) or 0
     except UserError as exc:
