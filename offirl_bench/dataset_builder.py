@@ -271,7 +271,7 @@ def _replace_dataset(dataset_id: str, buffers: list, create: Callable[[], object
 
     if not buffers or not any(len(b.actions) for b in buffers):
         raise UserError(f"{dataset_id}: the build collected no complete episode; the existing dataset is kept")
-    store = Path(get_dataset_path())
+    store = Path(get_dataset_path(""))  # the store itself (Minari 0.5.0 requires the argument)
     store.mkdir(parents=True, exist_ok=True)
     staging = store / f".staging-{os.getpid()}"
     saved = os.environ.get("MINARI_DATASETS_PATH")
