@@ -15,7 +15,7 @@ case "${1:?usage: curve_runs.sh long|forms|expert}" in
   long)
     run leaderboard/curves hopper-medium combo 0 --set updates=200000 --eval-every 10000 ;;
   expert)  # the expert demonstrations' share of the learner's real rows
-    run leaderboard/diagnostics/expert-fraction hopper-mixed oril 0 --set expert_fraction=0.25 ;;
+    for seed in 0 1 2; do run leaderboard/diagnostics/expert-fraction hopper-mixed oril $seed --set expert_fraction=0.25; done ;;
   forms)
     for agent in oril tgr; do
       for form in minus_cost gail airl; do
