@@ -12,12 +12,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE, POSITIVE
 from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, fused_adam, mlp
 
 PolicySampler = Callable[[torch.Tensor], torch.Tensor]
@@ -27,6 +28,16 @@ GeneratorLoss = Literal["adversarial", "weighted_mle"]
 @dataclass
 class IdleConfig:
     """Hyper-parameters of one Idle learner (the paper's appendix values by default)."""
+
+    BOUNDS: ClassVar[dict] = {
+        "discount": DISCOUNT,
+        "hidden": AT_LEAST_ONE,
+        "layers": AT_LEAST_ONE,
+        "lr": POSITIVE,
+        "batch_size": AT_LEAST_ONE,
+        "lam": NON_NEGATIVE,
+        "clip_scale": POSITIVE,
+    }
 
     discount: float = 0.99
     """The discount ``g`` of the occupancy."""
@@ -43,6 +54,12 @@ class IdleConfig:
     generator_loss: GeneratorLoss = "adversarial"
     """``adversarial``: the paper's ``-log E(G(s) | s)``, which is mode-seeking; ``weighted_mle``:
     ``-mean[w_d log G(s^, a^ | s)]``, maximum likelihood on data pairs weighted by E's odds (mass-covering)."""
+    clip_scale: float = 1.0
+    """The odds ``w_c`` and ``w_d`` are clipped at ``clip_scale / (1 - g)`` (the paper: 1)."""
+    condition: Literal["state", "state_action"] = "state"
+    """What E is conditioned on. ``state``: ``E(s+, a+ | s)``, the paper's form, whose fixed point treats the data's
+    action ``a_t`` as the policy's; ``state_action``: ``E(s+, a+ | s, a)`` as C-learning does, trained on the data's
+    ``(s_t, a_t)`` and queried at ``a ~ pi(s)``, which is unbiased when ``D``'s actions are not the policy's."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
@@ -62,7 +79,8 @@ class Idle(nn.Module):
     ):
         super().__init__()
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
-        self.evaluator = mlp(2 * obs_dim + act_dim, 1, config.hidden, config.layers)
+        condition_dim = obs_dim + (act_dim if config.condition == "state_action" else 0)
+        self.evaluator = mlp(condition_dim + obs_dim + act_dim, 1, config.hidden, config.layers)
         self.generator_net = mlp(obs_dim, 2 * (obs_dim + act_dim), config.hidden, config.layers)
         self.register_buffer("obs_mean", obs_mean.float())
         self.register_buffer("obs_std", obs_std.float().clamp_min(1e-6))
@@ -70,7 +88,7 @@ class Idle(nn.Module):
         self.register_buffer("act_std", act_std.float().clamp_min(1e-6))
         self.e_opt = fused_adam(self.evaluator.parameters(), config.lr)
         self.g_opt = fused_adam(self.generator_net.parameters(), config.lr)
-        self.max_weight = 1.0 / (1.0 - config.discount)
+        self.max_weight = config.clip_scale / (1.0 - config.discount)
 
     def _pair(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
         return torch.cat([(s_plus - self.obs_mean) / self.obs_std, (a_plus - self.act_mean) / self.act_std], -1)
@@ -78,13 +96,24 @@ class Idle(nn.Module):
     def _state(self, s: torch.Tensor) -> torch.Tensor:
         return (s - self.obs_mean) / self.obs_std
 
-    def logits(self, s: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
-        """``log(E / (1 - E))`` for a standardised pair given a raw state, shape ``(batch,)``."""
-        return self.evaluator(torch.cat([self._state(s), pair], -1)).squeeze(-1).float()
+    def _condition(self, s: torch.Tensor, a: torch.Tensor | None) -> torch.Tensor:
+        if self.config.condition == "state":
+            return self._state(s)
+        if a is None:
+            raise ValueError("an Idle conditioned on (s, a) needs the action at s")
+        return self._pair(s, a)
 
-    def log_ratio(self, s: torch.Tensor, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
-        """``log(E / (1 - E))(s+, a+ | s)``: the estimate of ``log rho(s+, a+ | s) - log P_D(s+, a+)``."""
-        return self.logits(s, self._pair(s_plus, a_plus))
+    def logits(self, s: torch.Tensor, pair: torch.Tensor, a: torch.Tensor | None = None) -> torch.Tensor:
+        """``log(E / (1 - E))`` for a standardised pair given a raw state (and raw action), shape ``(batch,)``."""
+        return self.evaluator(torch.cat([self._condition(s, a), pair], -1)).squeeze(-1).float()
+
+    def log_ratio(
+        self, s: torch.Tensor, s_plus: torch.Tensor, a_plus: torch.Tensor, a: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``log(E / (1 - E))(s+, a+ | s)``: the estimate of ``log rho(s+, a+ | s) - log P_D(s+, a+)``.
+
+        ``a`` is the policy's action at ``s``; only an Idle conditioned on ``state_action`` needs it."""
+        return self.logits(s, self._pair(s_plus, a_plus), a)
 
     def _gaussian(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean, log_std = self.generator_net(self._state(s)).float().chunk(2, -1)
@@ -95,13 +124,13 @@ class Idle(nn.Module):
         noise = torch.randn(mean.shape, generator=generator, device=mean.device)
         return mean + log_std.exp() * noise
 
-    def _generator_loss(self, s: torch.Tensor, hat: torch.Tensor, w_d: torch.Tensor, generator) -> torch.Tensor:
+    def _generator_loss(self, s, a, hat: torch.Tensor, w_d: torch.Tensor, generator) -> torch.Tensor:
         if self.config.generator_loss == "weighted_mle":
             mean, log_std = self._gaussian(s)
             log_density = (-0.5 * ((hat - mean) / log_std.exp()) ** 2 - log_std).sum(-1)
             return -(w_d * log_density).mean()
         self.evaluator.requires_grad_(False)
-        loss = F.softplus(-self.logits(s, self._sample_pair(s, generator))).mean()
+        loss = F.softplus(-self.logits(s, self._sample_pair(s, generator), a)).mean()
         self.evaluator.requires_grad_(True)
         return loss
 
@@ -126,16 +155,20 @@ class Idle(nn.Module):
 
     def _update(self, batch: dict, policy: PolicySampler, generator: torch.Generator | None) -> dict:
         g = self.config.discount
-        s_t, s_t1, s = batch["s_t"], batch["s_t1"], batch["s"]
+        s_t, a_t, s_t1, s = batch["s_t"], batch["a_t"], batch["s_t1"], batch["s"]
         future = self._pair(batch["s_plus"], batch["a_plus"])
         hat = self._pair(batch["s_hat"], batch["a_hat"])
         with torch.no_grad():
-            next_pair = self._pair(s_t1, policy(s_t1))
+            a_t1 = policy(s_t1)
+            a_s = policy(s) if self.config.condition == "state_action" else None
+            next_pair = self._pair(s_t1, a_t1)
             fake = self._sample_pair(s, generator)
-            w_c = self.logits(s_t1, future).exp().clamp(max=self.max_weight)
-            w_d = self.logits(s, hat).exp().clamp(max=self.max_weight)
+            w_c = self.logits(s_t1, future, a_t1).exp().clamp(max=self.max_weight)
+            w_d = self.logits(s, hat, a_s).exp().clamp(max=self.max_weight)
         n = len(s_t)
-        z = self.logits(torch.cat([s_t, s_t, s, s]), torch.cat([next_pair, future, hat, fake]))
+        # one evaluator call over the four (condition, pair) sets, each (n, ...), split back into four (n,) logits
+        actions = None if a_s is None else torch.cat([a_t, a_t, a_s, a_s])
+        z = self.logits(torch.cat([s_t, s_t, s, s]), torch.cat([next_pair, future, hat, fake]), actions)
         z_next, z_future, z_hat, z_fake = z.split(n)
         log_e, log_not_e = (lambda x: -F.softplus(-x)), (lambda x: -F.softplus(x))
         classifier = (1 - g) * log_e(z_next) + g * (1 - batch["done"]) * w_c * log_e(z_future) + log_not_e(z_future)
@@ -145,7 +178,7 @@ class Idle(nn.Module):
         e_loss.backward()
         self.e_opt.step()
 
-        g_loss = self._generator_loss(s, hat, w_d, generator)
+        g_loss = self._generator_loss(s, a_s, hat, w_d, generator)
         self.g_opt.zero_grad(set_to_none=True)
         g_loss.backward()
         self.g_opt.step()
@@ -171,6 +204,7 @@ def idle_batch(tensors: dict[str, torch.Tensor], batch_size: int, generator: tor
     t, future, state, hat = draw(), draw(), draw(), draw()
     return {
         "s_t": tensors["obs"][t],
+        "a_t": tensors["action"][t],
         "s_t1": tensors["next_obs"][t],
         "done": tensors["done"][t],
         "s_plus": tensors["obs"][future],

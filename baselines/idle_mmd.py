@@ -9,13 +9,24 @@ parameter ``1 - g`` (``t >= 1``) is kept; an episode that ends before that time
 gives its last pair. The reference level is the MMD between two independent
 real sample sets from the same start states. Features are standardised by the
 data's standard deviations before the RBF kernel ``exp(-||x - y||^2 / d)``.
+
+Three baselines make the generator's MMD readable (all measured against the same truth):
+
+- ``marginal_mmd``: pairs drawn uniformly from ``D``, what no learning at all gives;
+- ``successor_mmd``: the data's next state after each start state, with the policy's action there, what a
+  model that ignores the discount gives (the occupancy of ``g = 0``);
+- ``resampled_mmd``: for each start state, one pair resampled from a pool drawn from ``D`` with probabilities
+  proportional to E's odds ``E / (1 - E)`` (self-normalised importance resampling). It uses E alone, so it
+  separates E's error from G's: a good E with a poor G shows a low ``resampled_mmd`` and a high ``mmd``.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -23,7 +34,8 @@ import numpy as np
 import torch
 
 from baselines.idle import IdleConfig, idle_batch, make_idle
-from offirl_bench.cli import add_threads_option, folder, set_threads
+from offirl_bench.cli import add_overrides_option, add_threads_option, folder, set_threads
+from offirl_bench.config import check_config, parse_overrides
 from offirl_bench.data import load_offline_data
 from offirl_bench.dataset_builder import suite_datasets_dir
 from offirl_bench.errors import UserError
@@ -33,7 +45,20 @@ from offirl_bench.results import save_figure_atomically, write_file_atomically
 from offirl_bench.tasks import get_task
 from offirl_bench.threads import ProgressBar
 
-CSV_FIELDS = ["policy", "policy_return", "discount", "generator_loss", "updates", "mmd", "reference_mmd"]
+CSV_FIELDS = [
+    "policy",
+    "policy_return",
+    "discount",
+    "generator_loss",
+    "updates",
+    "mmd",
+    "reference_mmd",
+    "resampled_mmd",
+    "marginal_mmd",
+    "successor_mmd",
+]
+RESAMPLING_POOL = 4096
+"""Pairs drawn from ``D`` for the E-resampling baseline, shared by all start states of one measurement."""
 
 
 def mmd_squared(x: np.ndarray, y: np.ndarray) -> float:
@@ -77,6 +102,53 @@ def _sample(actor, obs: np.ndarray) -> np.ndarray:
         return actor.sample(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0][0].numpy()
 
 
+def data_marginal_pairs(data, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` pairs ``concat(s, a)`` drawn uniformly from ``D``: the baseline of no learning at all."""
+    index = rng.integers(len(data.obs), size=n)
+    return np.concatenate([data.obs[index], data.action[index]], 1)
+
+
+def successor_pairs(data, start_index: np.ndarray, actor) -> np.ndarray:
+    """The data's next state after each start state with the policy's action there: the occupancy of ``g = 0``."""
+    next_obs = data.next_obs[start_index]
+    return np.asarray([np.concatenate([s, _sample(actor, s)]) for s in next_obs])
+
+
+@torch.no_grad()
+def resampled_pairs(idle, starts: torch.Tensor, actions, pool: torch.Tensor, generator) -> np.ndarray:
+    """One pair per start state, drawn from ``pool`` (raw ``concat(s, a)`` rows) with probability ``∝ E / (1 - E)``.
+
+    ``actions`` are the policy's actions at the start states (used by an Idle conditioned on them)."""
+    s_plus, a_plus = pool.split([idle.obs_dim, idle.act_dim], -1)
+    n, m = len(starts), len(pool)
+    # log-odds of every (start, pool pair): (n * m,), reshaped to one row per start state
+    log_odds = idle.log_ratio(
+        starts.repeat_interleave(m, 0), s_plus.repeat(n, 1), a_plus.repeat(n, 1), actions.repeat_interleave(m, 0)
+    ).view(n, m)
+    choice = torch.multinomial(torch.softmax(log_odds, 1), 1, generator=generator).squeeze(1)
+    return pool[choice].numpy()
+
+
+@dataclass
+class Truth:
+    """The real on-policy future pairs of one (policy, discount) and the baselines that need no Idle."""
+
+    pairs: np.ndarray
+    reference_mmd: float
+    marginal_mmd: float
+    successor_mmd: float
+
+
+def measure_truth(task, data, actor, start_index: np.ndarray, discount: float, scale: np.ndarray, seed: int) -> Truth:
+    """Real future pairs from the start states (two independent sets) and the learning-free baselines."""
+    starts = data.obs[start_index]
+    truth = real_future_pairs(task.env_id, actor, starts, discount, seed) / scale
+    second = real_future_pairs(task.env_id, actor, starts, discount, seed + 1) / scale
+    marginal = data_marginal_pairs(data, len(starts), np.random.default_rng(seed + 2)) / scale
+    successor = successor_pairs(data, start_index, actor) / scale
+    return Truth(truth, mmd_squared(truth, second), mmd_squared(marginal, truth), mmd_squared(successor, truth))
+
+
 def run_experiment(
     task_id: str,
     policies: list[dict],
@@ -87,6 +159,7 @@ def run_experiment(
     starts: int,
     seed: int,
     out_dir: Path,
+    idle_overrides: dict | None = None,
 ) -> Path:
     """Train Idle for every (policy, discount, generator loss), writing ``<task>.csv`` and ``<task>.png``."""
     task = get_task(task_id)
@@ -99,29 +172,23 @@ def run_experiment(
     }
     scale = np.concatenate([data.obs.std(0), data.action.std(0)]) + 1e-6
     rng = np.random.default_rng(seed)
-    start_states = data.obs[rng.choice(len(data.obs), starts, replace=False)]
+    start_index = rng.choice(len(data.obs), starts, replace=False)
+    pool = torch.as_tensor(data_marginal_pairs(data, RESAMPLING_POOL, rng), dtype=torch.float32)
     rows = []
     for policy in policies:
         actor, _ = load_actor(policy["path"])
         for discount in discounts:
-            truth = real_future_pairs(task.env_id, actor, start_states, discount, seed) / scale
-            second = real_future_pairs(task.env_id, actor, start_states, discount, seed + 1) / scale
-            reference = mmd_squared(truth, second)
+            truth = measure_truth(task, data, actor, start_index, discount, scale, seed)
             for loss in generator_losses:
-                rows += _train_and_measure(
-                    real,
-                    actor,
-                    policy,
-                    discount,
-                    loss,
-                    truth,
-                    reference,
-                    start_states,
-                    scale,
-                    updates,
-                    eval_every,
-                    seed,
-                )
+                config = IdleConfig(discount=discount, generator_loss=loss, **(idle_overrides or {}))
+                setting = {"policy": policy["name"], "policy_return": policy["return"], "discount": discount}
+                run = IdleRun(real, actor, config, torch.as_tensor(data.obs[start_index]), pool, scale, seed)
+                rows += [
+                    {**setting, "generator_loss": loss, **point, **truth_columns(truth)}
+                    for point in run.train(
+                        truth.pairs, updates, eval_every, f"Idle {policy['name']} g={discount} {loss}"
+                    )
+                ]
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"{task_id}.csv"
     text = io.StringIO()
@@ -133,68 +200,82 @@ def run_experiment(
     return csv_path
 
 
-def _train_and_measure(
-    real, actor, policy, discount, loss, truth, reference, start_states, scale, updates, eval_every, seed
-) -> list[dict]:
-    torch.manual_seed(seed)
-    generator = torch.Generator().manual_seed(seed)
-    idle = make_idle(real, IdleConfig(discount=discount, generator_loss=loss))
+def truth_columns(truth: Truth) -> dict:
+    """The CSV columns that depend on the truth alone."""
+    return {
+        "reference_mmd": truth.reference_mmd,
+        "marginal_mmd": truth.marginal_mmd,
+        "successor_mmd": truth.successor_mmd,
+    }
 
-    def policy_sample(states):
+
+class IdleRun:
+    """One Idle learner trained on ``D`` for one policy, measured against the truth every ``eval_every`` updates."""
+
+    def __init__(self, real, actor, config: IdleConfig, starts: torch.Tensor, pool, scale: np.ndarray, seed: int):
+        torch.manual_seed(seed)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.idle = make_idle(real, config)
+        self.real, self.actor, self.config = real, actor, config
+        self.starts, self.pool, self.scale = starts, pool, scale
+
+    def policy_sample(self, states: torch.Tensor) -> torch.Tensor:
+        """Actions of the measured policy, for Idle's targets."""
         with torch.no_grad():
-            return actor.sample(states)[0]
+            return self.actor.sample(states)[0]
 
-    starts_t = torch.as_tensor(start_states)
-    rows = []
-    bar = ProgressBar(total=updates, desc=f"Idle {policy['name']} g={discount} {loss}", mininterval=5)
-    for step in range(updates + 1):
-        if step % eval_every == 0:
-            s_plus, a_plus = idle.generate(starts_t, generator)
-            generated = torch.cat([s_plus, a_plus], -1).numpy() / scale
-            rows.append(
-                {
-                    "policy": policy["name"],
-                    "policy_return": policy["return"],
-                    "discount": discount,
-                    "generator_loss": loss,
-                    "updates": step,
-                    "mmd": mmd_squared(generated, truth),
-                    "reference_mmd": reference,
-                }
-            )
-        if step < updates:
-            idle.update(idle_batch(real, 256, generator), policy_sample, generator)
-            bar.update(1)
-    bar.close()
-    return rows
+    def measure(self, truth: np.ndarray) -> dict:
+        """The generator's and the E-resampled pairs' MMD to the truth."""
+        s_plus, a_plus = self.idle.generate(self.starts, self.generator)
+        generated = torch.cat([s_plus, a_plus], -1).numpy() / self.scale
+        actions = self.policy_sample(self.starts)
+        resampled = resampled_pairs(self.idle, self.starts, actions, self.pool, self.generator) / self.scale
+        return {"mmd": mmd_squared(generated, truth), "resampled_mmd": mmd_squared(resampled, truth)}
+
+    def train(self, truth: np.ndarray, updates: int, eval_every: int, desc: str) -> list[dict]:
+        """``updates`` Idle updates, with a measurement at 0 and every ``eval_every``."""
+        points = []
+        bar = ProgressBar(total=updates, desc=desc, mininterval=5)
+        for step in range(updates + 1):
+            if step % eval_every == 0:
+                points.append({"updates": step, **self.measure(truth)})
+            if step < updates:
+                batch = idle_batch(self.real, self.config.batch_size, self.generator)
+                self.idle.update(batch, self.policy_sample, self.generator)
+                bar.update(1)
+        bar.close()
+        return points
 
 
 def plot(rows: list[dict], path: Path, task_id: str) -> None:
-    """MMD against Idle updates, one panel per (discount, generator loss), reference levels dashed."""
+    """MMD against Idle updates: one panel per (discount, policy), the baselines as horizontal lines."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = sorted({(r["discount"], r["generator_loss"]) for r in rows})
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
-    for ax, (discount, loss) in zip(axes[0], panels):
-        for k, name in enumerate(sorted({r["policy"] for r in rows})):
-            series = [
-                r for r in rows if r["policy"] == name and r["discount"] == discount and r["generator_loss"] == loss
-            ]
-            colour = f"C{k}"
-            ax.plot(
-                [r["updates"] for r in series],
-                [r["mmd"] for r in series],
-                color=colour,
-                label=f"{name} (return {series[0]['policy_return']:.0f})",
-            )
-            ax.axhline(series[0]["reference_mmd"], color=colour, ls="--", lw=0.8)
-        ax.set(title=f"g = {discount}, G: {loss}", xlabel="Idle updates", ylabel="MMD² (generated vs real)")
+    discounts = sorted({r["discount"] for r in rows})
+    policies = sorted({r["policy"] for r in rows})
+    losses = sorted({r["generator_loss"] for r in rows})
+    fig, axes = plt.subplots(
+        len(discounts), len(policies), figsize=(4.2 * len(policies), 3.3 * len(discounts)), squeeze=False
+    )
+    for (i, discount), (j, name) in itertools.product(enumerate(discounts), enumerate(policies)):
+        ax, first = axes[i][j], None
+        for k, loss in enumerate(losses):
+            series = [r for r in rows if (r["discount"], r["policy"], r["generator_loss"]) == (discount, name, loss)]
+            steps = [r["updates"] for r in series]
+            ax.plot(steps, [r["mmd"] for r in series], color=f"C{k}", label=f"G ({loss})")
+            ax.plot(steps, [r["resampled_mmd"] for r in series], color=f"C{k}", ls=":", label=f"E-resampled ({loss})")
+            first = series[0]
+        ax.axhline(first["marginal_mmd"], color="0.4", ls="-.", lw=1, label="data marginal")
+        ax.axhline(first["successor_mmd"], color="0.6", ls=(0, (1, 3)), lw=1.2, label="one-step successor")
+        ax.axhline(first["reference_mmd"], color="k", ls="--", lw=0.8, label="real vs real")
+        ax.set(title=f"{name} (return {first['policy_return']:.0f}), g = {discount}", xlabel="Idle updates")
+        ax.set_ylabel("MMD² to real future pairs")
         ax.set_yscale("symlog", linthresh=1e-3)
     axes[0][0].legend(fontsize=7)
-    fig.suptitle(f"Idle on {task_id}: dashed = two independent real sample sets")
+    fig.suptitle(f"Idle on {task_id}: generated (solid) and E-resampled (dotted) pairs against the baselines")
     fig.tight_layout()
     save_figure_atomically(fig, path)
     plt.close(fig)
@@ -222,6 +303,7 @@ def register(commands) -> None:
     p.add_argument("--starts", type=int, default=300, help="start states (and real samples) per MMD estimate")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=folder, default=Path("leaderboard") / "idle-mmd")
+    add_overrides_option(p, "IdleConfig fields for every learner, e.g. --set lr=3e-4 batch_size=512")
     add_threads_option(p)
     p.set_defaults(func=_cmd)
 
@@ -231,6 +313,10 @@ def _cmd(args) -> None:
         raise UserError("idle-mmd needs --updates and --eval-every >= 1, --starts >= 2 and --seed >= 0")
     if any(not 0 <= d < 1 for d in args.discount):
         raise UserError(f"--discount takes values in [0, 1), got {' '.join(map(str, args.discount))}")
+    overrides = parse_overrides(IdleConfig, args.overrides)
+    if {"discount", "generator_loss"} & set(overrides):
+        raise UserError("idle-mmd sets discount and generator_loss with --discount and --generator-loss, not --set")
+    check_config(IdleConfig(**overrides))
     set_threads(args)
     policies = idle_policies(get_task(args.task).id.split("-")[0])
     path = run_experiment(
@@ -243,5 +329,6 @@ def _cmd(args) -> None:
         args.starts,
         args.seed,
         args.out,
+        overrides,
     )
     print(f"wrote {path} and {path.with_suffix('.png')}")

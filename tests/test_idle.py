@@ -16,6 +16,8 @@ from baselines.idle import IdleConfig, idle_batch, make_idle
 A, B, K, SA, SE = 0.8, 0.5, -0.4, 0.3, 0.3
 C = A + B * K
 Q = B**2 * SA**2 + SE**2
+KB, SB = 0.3, 0.6
+"""An off-policy behaviour: its first step moves the state by ``A + B KB = 0.95`` times, the target's by ``C = 0.6``."""
 
 
 def as_tensor(x):
@@ -47,10 +49,21 @@ def true_occupancy_samples(s0: float, n: int, rng, g: float) -> np.ndarray:
     return C**k * s0 + np.sqrt(Q * (1 - C ** (2 * k)) / (1 - C**2)) * rng.normal(size=n)
 
 
-def trained_idle(g: float, generator_loss: str, updates: int = 4000):
+def off_policy_data(n: int, rng) -> dict[str, torch.Tensor]:
+    """Like :func:`linear_gaussian_data`, but the data's actions come from another policy, ``a = KB s + N(0, SB^2)``."""
+    s = rng.normal(size=(n, 1))
+    a = KB * s + SB * rng.normal(size=(n, 1))
+    s_next = A * s + B * a + SE * rng.normal(size=(n, 1))
+    return {"obs": as_tensor(s), "action": as_tensor(a), "next_obs": as_tensor(s_next), "done": torch.zeros(n)}
+
+
+def trained_idle(g: float, generator_loss: str, updates: int = 4000, data=None, condition: str = "state", **fields):
     torch.manual_seed(0)
-    data = linear_gaussian_data(20_000, np.random.default_rng(0))
-    idle = make_idle(data, IdleConfig(discount=g, lr=1e-3, hidden=64, layers=2, generator_loss=generator_loss))
+    data = linear_gaussian_data(20_000, np.random.default_rng(0)) if data is None else data
+    config = IdleConfig(
+        discount=g, lr=1e-3, hidden=64, layers=2, generator_loss=generator_loss, condition=condition, **fields
+    )
+    idle = make_idle(data, config)
     generator = torch.Generator().manual_seed(0)
     policy = behaviour_policy(generator)
     for _ in range(updates):
@@ -80,6 +93,19 @@ def test_weighted_mle_generator_matches_the_occupancy():
         truth = true_occupancy_samples(s0, 3000, rng, g)
         assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
         assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
+
+
+def test_state_action_conditioning_learns_the_target_policys_occupancy_from_off_policy_data():
+    """The paper's ``E(s+ | s)`` with odds clipped at ``1 / (1 - g)`` gives means of -1.06 and 1.18 here (truth
+    -0.62 and 0.64): the data's first action is not the policy's, and the action part of the ratio exceeds 2."""
+    g = 0.5
+    data = off_policy_data(20_000, np.random.default_rng(0))
+    idle, generator = trained_idle(g, "weighted_mle", data=data, condition="state_action", clip_scale=10.0)
+    rng = np.random.default_rng(2)
+    for s0 in (-1.5, 1.5):
+        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
+        truth = true_occupancy_samples(s0, 3000, rng, g)
+        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
 
 
 def test_mmd_is_near_zero_for_one_distribution_and_grows_with_a_shift():
@@ -119,5 +145,7 @@ def test_idle_mmd_command_writes_its_csv_and_figure(tiny_suite, tmp_path):
     with (tmp_path / "hopper-mixed.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert {"policy", "policy_return", "discount", "updates", "mmd", "reference_mmd"} <= set(rows[0])
+    for baseline in ("resampled_mmd", "marginal_mmd", "successor_mmd"):
+        assert all(np.isfinite(float(r[baseline])) for r in rows), baseline
     assert len(rows) == 2 * 2 * 3  # policies x generator losses x evaluations
     assert (tmp_path / "hopper-mixed.png").stat().st_size > 1000
