@@ -102,6 +102,7 @@ class CameronConfig(LearnedCostConfig):
             "rollout_retain": 20,
         },
     }
+    ABLATIONS: ClassVar[dict] = {"the future-state sources (paper Section 6.3)": SOURCES}
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
             (

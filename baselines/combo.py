@@ -24,6 +24,7 @@ from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, FRACTION, NON_NEGATIVE, 
 from offirl_bench.data import OfflineData, Transitions
 from offirl_bench.logger import Logger
 from offirl_bench.sac import SAC, SACConfig
+from offirl_bench.tasks import env_family
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 BETA_BY_ENV = {"Hopper": 5.0, "Ant": 5.0, "HalfCheetah": 1.0}
@@ -244,7 +245,7 @@ class ComboLearner:
         capacity = config.rollout_batch * config.rollout_horizon * config.rollout_retain
         self.model_buffer = ModelBuffer(capacity, obs_dim, act_dim, device)
         self.terminated = termination_fn(env_id)
-        self.beta = config.beta if config.beta >= 0 else BETA_BY_ENV.get(env_id.split("-")[0], 5.0)
+        self.beta = config.beta if config.beta >= 0 else BETA_BY_ENV.get(env_family(env_id), 5.0)
         low = torch.as_tensor(action_low, dtype=torch.float32, device=device)
         high = torch.as_tensor(action_high, dtype=torch.float32, device=device)
         self.action_low, self.action_range = low, high - low

@@ -42,7 +42,7 @@ from offirl_bench.errors import UserError
 from offirl_bench.mujoco_state import set_state_from_obs
 from offirl_bench.nn import load_actor
 from offirl_bench.results import save_figure_atomically, write_file_atomically
-from offirl_bench.tasks import get_task
+from offirl_bench.tasks import dataset_env, get_task
 from offirl_bench.threads import ProgressBar
 
 CSV_FIELDS = [
@@ -318,7 +318,7 @@ def _cmd(args) -> None:
         raise UserError("idle-mmd sets discount and generator_loss with --discount and --generator-loss, not --set")
     check_config(IdleConfig(**overrides))
     set_threads(args)
-    policies = idle_policies(get_task(args.task).id.split("-")[0])
+    policies = idle_policies(dataset_env(get_task(args.task).expert_dataset))
     path = run_experiment(
         args.task,
         policies,

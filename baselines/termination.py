@@ -17,6 +17,8 @@ from collections.abc import Callable
 
 import torch
 
+from offirl_bench.tasks import env_family
+
 TerminationFn = Callable[[torch.Tensor], torch.Tensor]
 
 
@@ -48,7 +50,7 @@ TERMINATION_FNS: dict[str, TerminationFn] = {
 
 def termination_fn(env_id: str) -> TerminationFn:
     """The rule for a Gymnasium id such as ``Hopper-v5``."""
-    name = env_id.split("-")[0]
+    name = env_family(env_id)
     if name not in TERMINATION_FNS:
         raise KeyError(f"no termination rule for {env_id}; known: {', '.join(TERMINATION_FNS)}")
     return TERMINATION_FNS[name]

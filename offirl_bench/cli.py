@@ -11,7 +11,7 @@ from pathlib import Path
 
 from offirl_bench.errors import UserError
 from offirl_bench.results import DEFAULT_RESULTS_DIR, LEADERBOARD_RESULTS_DIR
-from offirl_bench.tasks import ENVIRONMENTS
+from offirl_bench.tasks import ENVIRONMENTS, dataset_env, dataset_id
 
 POLICY_WORKDIR = Path.home() / ".cache" / "offirl-bench" / "policies"
 
@@ -310,20 +310,20 @@ def cmd_datasets_build(args) -> None:
         raise UserError(f"--steps must be at least 1, got {args.steps}")
     set_threads(args)
     recipes = load_recipes()
-    envs = sorted({r.dataset_id.split("/")[1] for r in recipes.values()}) if args.env == "all" else [args.env]
+    envs = sorted({dataset_env(r.dataset_id) for r in recipes.values()}) if args.env == "all" else [args.env]
     if not envs:
         raise UserError("no recipes in datasets/recipes; train and pick the behaviour policies first")
     local = set(minari.list_local_datasets())
     for env in envs:
         kinds = tuple(args.kind or ("expert", "medium", "random"))
         if not args.force:
-            kinds = tuple(k for k in kinds if f"offirl/{env}/{k}-v0" not in local)
+            kinds = tuple(k for k in kinds if dataset_id(env, k) not in local)
         if not kinds:
             print(f"{env}: every dataset is already built (--force rebuilds)")
             continue
-        for dataset_id, entry in build_env_datasets(env, steps=args.steps, kinds=kinds).items():
+        for minari_id, entry in build_env_datasets(env, steps=args.steps, kinds=kinds).items():
             print(
-                f"{dataset_id}: {entry['episodes']} episodes, {entry['steps']} steps, "
+                f"{minari_id}: {entry['episodes']} episodes, {entry['steps']} steps, "
                 f"mean return {entry['mean_return']:.1f}, sha256 {entry['sha256'][:12]}, "
                 f"{entry['throughput']['collect_steps_per_s']:.0f} steps/s collected, "
                 f"{entry['throughput']['build_steps_per_s']:.0f} steps/s built"
@@ -337,11 +337,11 @@ def cmd_datasets_list(args) -> None:
     from offirl_bench.dataset_builder import load_recipes, read_manifest
 
     local, manifest = set(minari.list_local_datasets()), read_manifest()
-    for dataset_id, recipe in sorted(load_recipes().items()):
-        state = "built" if dataset_id in local else "not built"
-        recorded = manifest.get(dataset_id)
+    for minari_id, recipe in sorted(load_recipes().items()):
+        state = "built" if minari_id in local else "not built"
+        recorded = manifest.get(minari_id)
         size = f"{recorded['steps']} steps, {recorded['episodes']} episodes" if recorded else "not in manifest"
-        print(f"{dataset_id:<28} {state:<10} {size}  policy={recipe.policy}")
+        print(f"{minari_id:<28} {state:<10} {size}  policy={recipe.policy}")
 
 
 def cmd_datasets_verify(args) -> int:
@@ -356,24 +356,24 @@ def cmd_datasets_verify(args) -> int:
     if not manifest:
         raise UserError("the datasets manifest is missing or empty")
     failures = 0
-    for dataset_id, entry in manifest.items():
-        if dataset_id not in local:
-            print(f"{dataset_id}: not built")
+    for minari_id, entry in manifest.items():
+        if minari_id not in local:
+            print(f"{minari_id}: not built")
             continue
         try:
-            loaded = read_dataset(dataset_id)
+            loaded = read_dataset(minari_id)
         except UserError as exc:
             failures += 1
-            print(f"{dataset_id}: UNREADABLE ({exc})")
+            print(f"{minari_id}: UNREADABLE ({exc})")
             continue
         steps = len(loaded.transitions)
         if loaded.sha256 == entry["sha256"]:
-            print(f"{dataset_id}: ok")
+            print(f"{minari_id}: ok")
         elif steps < entry["steps"]:
-            print(f"{dataset_id}: reduced copy ({steps} of {entry['steps']} steps; not the recorded build)")
+            print(f"{minari_id}: reduced copy ({steps} of {entry['steps']} steps; not the recorded build)")
         else:
             failures += 1
-            print(f"{dataset_id}: MISMATCH (sha256 {loaded.sha256[:12]}, the manifest records {entry['sha256'][:12]})")
+            print(f"{minari_id}: MISMATCH (sha256 {loaded.sha256[:12]}, the manifest records {entry['sha256'][:12]})")
     return 1 if failures else 0
 
 

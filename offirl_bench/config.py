@@ -79,6 +79,15 @@ def bounds_of(config_cls: type) -> dict[str, Bound]:
     return bounds
 
 
+def ablation_groups(config_cls: type) -> dict[str, tuple[str, ...]]:
+    """The config's named groups of ablation fields (a class attribute ``ABLATIONS = {"title": ("f_A", ...)}``,
+    merged along the MRO): runs that set one of them are shown beside the base row in an ablation section."""
+    groups: dict[str, tuple[str, ...]] = {}
+    for cls in reversed(config_cls.__mro__):
+        groups.update(cls.__dict__.get("ABLATIONS", {}))
+    return groups
+
+
 def check_config(config):
     """``config`` if every number in it is finite and within its field's bounds, else a one-line error."""
     bounds = bounds_of(type(config))

@@ -27,7 +27,7 @@ from offirl_bench.dataset_builder import (
 )
 from offirl_bench.errors import UserError
 from offirl_bench.results import write_file_atomically
-from offirl_bench.tasks import TaskSpec
+from offirl_bench.tasks import TaskSpec, sibling_dataset
 
 
 @dataclass
@@ -266,7 +266,7 @@ def _build_on_first_use(recipe, recipes, datasets_dir: Path, ref_cache: dict) ->
     if recorded is not None:
         ref_cache.setdefault(recipe.env_id, (recorded["ref_min_score"], recorded["ref_max_score"]))
     if recipe.env_id not in ref_cache:
-        expert = recipes[recipe.dataset_id.rsplit("/", 1)[0] + "/expert-v0"]
+        expert = recipes[sibling_dataset(recipe.dataset_id, "expert")]
         ref_cache[recipe.env_id] = reference_scores(recipe.env_id, expert.policy, datasets_dir)
     entry = build_dataset(recipe, datasets_dir, ref_scores=ref_cache[recipe.env_id])
     if recorded is not None and recorded["sha256"] != entry["sha256"]:

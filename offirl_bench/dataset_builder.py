@@ -30,6 +30,7 @@ from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import load_actor
 from offirl_bench.results import save_figure_atomically, write_file_atomically
+from offirl_bench.tasks import dataset_env, dataset_id, sibling_dataset
 
 REFERENCE_EPISODES = 100
 COLLECTION_ENVS = 16
@@ -65,9 +66,7 @@ def load_recipes(datasets_dir: Path | None = None) -> dict[str, DatasetRecipe]:
     for path in sorted((datasets_dir or suite_datasets_dir()).glob("recipes/*.json")):
         blob = json.loads(path.read_text())
         for kind, part in blob["datasets"].items():
-            recipe = DatasetRecipe(
-                dataset_id=f"offirl/{blob['env']}/{kind}-v0", env_id=blob["env_id"], kind=kind, **part
-            )
+            recipe = DatasetRecipe(dataset_id=dataset_id(blob["env"], kind), env_id=blob["env_id"], kind=kind, **part)
             recipes[recipe.dataset_id] = recipe
     return recipes
 
@@ -218,7 +217,7 @@ def build_dataset(
     import minari
 
     datasets_dir = datasets_dir or suite_datasets_dir()
-    expert = load_recipes(datasets_dir).get(recipe.dataset_id.rsplit("/", 1)[0] + "/expert-v0")
+    expert = load_recipes(datasets_dir).get(sibling_dataset(recipe.dataset_id, "expert"))
     if ref_scores is None:
         if expert is None:
             raise UserError(f"no expert recipe for {recipe.dataset_id}: reference scores need the expert policy")
@@ -386,11 +385,11 @@ def write_card(env: str, entries: dict, datasets_dir: Path | None = None) -> Pat
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    for dataset_id, entry in sorted(entries.items()):
-        returns = np.array([float(np.sum(e.rewards)) for e in minari.load_dataset(dataset_id).iterate_episodes()])
+    for minari_id, entry in sorted(entries.items()):
+        returns = np.array([float(np.sum(e.rewards)) for e in minari.load_dataset(minari_id).iterate_episodes()])
         rate = entry.get("throughput", {}).get("build_steps_per_s")
         lines.append(
-            f"| `{dataset_id}` | {entry['episodes']} | {entry['steps']} | {returns.mean():.1f} | "
+            f"| `{minari_id}` | {entry['episodes']} | {entry['steps']} | {returns.mean():.1f} | "
             f"{returns.std():.1f} | {returns.min():.1f} | {np.median(returns):.1f} | {returns.max():.1f} | "
             f"{entry['ref_min_score']:.1f} | {entry['ref_max_score']:.1f} | "
             f"{f'{rate:.0f}' if rate else '–'} |"
@@ -423,7 +422,7 @@ def build_env_datasets(
     Full-size builds are recorded in the manifest; reduced copies are not.
     """
     datasets_dir = datasets_dir or suite_datasets_dir()
-    recipes = [r for r in load_recipes(datasets_dir).values() if r.dataset_id.split("/")[1] == env]
+    recipes = [r for r in load_recipes(datasets_dir).values() if dataset_env(r.dataset_id) == env]
     if not recipes:
         raise UserError(f"no recipe for environment {env!r} in {datasets_dir / 'recipes'}")
     expert = next((r for r in recipes if r.kind == "expert"), None)
@@ -439,7 +438,7 @@ def build_env_datasets(
         import minari
 
         write_manifest(entries, datasets_dir)
-        recorded = {k: v for k, v in read_manifest(datasets_dir).items() if k.split("/")[1] == env}
+        recorded = {k: v for k, v in read_manifest(datasets_dir).items() if dataset_env(k) == env}
         card_entries = {**recorded, **entries}
         local = set(minari.list_local_datasets())
         if all(r.dataset_id in card_entries and r.dataset_id in local for r in recipes):

@@ -7,6 +7,7 @@ bootstrap interval, computed with rliable (Agarwal et al. 2021).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from collections import defaultdict
 from contextlib import contextmanager
@@ -14,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from offirl_bench.config import BOOKKEEPING_FIELDS
+from offirl_bench.agents import config_class, resolve_agent
+from offirl_bench.config import BOOKKEEPING_FIELDS, ablation_groups
 from offirl_bench.errors import UserError
 from offirl_bench.results import (
     data_mismatch,
@@ -23,10 +25,10 @@ from offirl_bench.results import (
     save_figure_atomically,
     write_file_atomically,
 )
+from offirl_bench.tasks import env_family
 
 TRUE_REWARD_MARK = "†"
 BOOTSTRAP_REPS = 2000
-ABLATION_FIELDS = ("f_D", "f_A", "f_B")
 
 
 def group_runs(records: list[dict]) -> dict[str, dict[str, list[dict]]]:
@@ -179,10 +181,10 @@ def aggregate_table(stats: dict[str, dict], rows: dict) -> list[str]:
 
 
 def tasks_by_env(records: list[dict]) -> dict[str, list[str]]:
-    """The tasks that have runs, grouped by environment name (the part of the task id before ``-``)."""
+    """The tasks that have runs, grouped by environment name (``hopper`` for ``Hopper-v5``)."""
     envs: dict[str, set] = defaultdict(set)
     for record in records:
-        envs[record["task"].split("-")[0]].add(record["task"])
+        envs[env_family(record["env_id"]).lower()].add(record["task"])
     return {env: sorted(tasks) for env, tasks in sorted(envs.items())}
 
 
@@ -303,27 +305,56 @@ def _overall_section(rows: dict, envs: dict[str, list[str]], figures: Path) -> l
     ]
 
 
+def ablations_of(runs_by_task: dict[str, list[dict]]) -> tuple[type, dict[str, tuple[str, ...]]] | None:
+    """The config class of a row's agent and its ablation groups (see ``config.ablation_groups``); ``None`` when
+    the agent cannot be loaded here (a file that has moved, a plugin not installed)."""
+    record = next(r for runs in runs_by_task.values() for r in runs)
+    try:
+        cls = config_class(resolve_agent(record.get("agent_spec", record["agent"])))
+    except UserError:
+        return None
+    return cls, ablation_groups(cls)
+
+
 def _ablation_section(rows: dict, figures: Path) -> list[str]:
-    variants = {label: runs for label, runs in rows.items() if any(f"+{field}=" in label for field in ABLATION_FIELDS)}
-    if not variants:
-        return []
-    bases = {label.split("+")[0] for label in variants}
-    tasks = sorted({task for runs in variants.values() for task in runs})
-    shown = {
-        label: {t: runs[t] for t in tasks if t in runs} for label, runs in rows.items() if label.split("+")[0] in bases
-    }
-    plot_ablation(_displayed(shown, rows), figures / "ablation.png")
-    return [
-        "## Ablation of the future-state sources",
-        "",
-        "Each variant sets one of the cost buffer's source fractions (`f_D`, `f_A`, `f_B`) to zero; "
-        "the base row uses 1/3 each.",
-        "",
-        *task_table(shown, tasks),
-        "",
-        "![ablation](figures/ablation.png)",
-        "",
-    ]
+    lines: list[str] = []
+    for index, (title, fields, defaults, shown) in enumerate(ablation_rows(rows)):
+        name = "ablation.png" if index == 0 else f"ablation-{index}.png"
+        plot_ablation(_displayed(shown, rows), figures / name)
+        tasks = sorted({task for runs in shown.values() for task in runs})
+        base = ", ".join(f"`{f}={defaults[f]:.3g}`" for f in fields)
+        lines += [
+            f"## Ablation of {title}",
+            "",
+            f"Each variant changes one of {', '.join(f'`{f}`' for f in fields)}; the base row uses {base}.",
+            "",
+            *task_table(shown, tasks),
+            "",
+            f"![ablation]({'figures/' + name})",
+            "",
+        ]
+    return lines
+
+
+def ablation_rows(rows: dict) -> list[tuple[str, tuple[str, ...], dict, dict]]:
+    """Per ablation group that has variants: its title, fields, default values and the rows to show (each base row
+    and its variants, on the variants' tasks)."""
+    found = []
+    for base, runs_by_task in rows.items():
+        known = ablations_of(runs_by_task) if "+" not in base else None
+        for title, fields in (known[1] if known else {}).items():
+            variants = {
+                label: runs
+                for label, runs in rows.items()
+                if label.startswith(base + "+") and any(f"+{field}=" in label for field in fields)
+            }
+            if not variants:
+                continue
+            tasks = sorted({task for runs in variants.values() for task in runs})
+            shown = {label: {t: r[t] for t in tasks if t in r} for label, r in {base: runs_by_task, **variants}.items()}
+            defaults = {f.name: f.default for f in dataclasses.fields(known[0])}
+            found.append((title, fields, defaults, shown))
+    return found
 
 
 def _displayed(by_label: dict, rows: dict) -> dict:

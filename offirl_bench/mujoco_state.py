@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from offirl_bench.tasks import env_family
+
 DROPPED_POSITIONS = {"Hopper": 1, "HalfCheetah": 1, "Ant": 2}
 
 
 def set_state_from_obs(env, obs: np.ndarray) -> None:
     """Put ``env`` (a Gymnasium MuJoCo env, already reset) in the state ``obs`` was observed in."""
     base = env.unwrapped
-    dropped = DROPPED_POSITIONS[base.spec.id.split("-")[0]] if base.spec else 1
+    dropped = DROPPED_POSITIONS[env_family(base.spec.id)] if base.spec else 1
     nq, nv = base.model.nq, base.model.nv
     qpos = np.concatenate([np.zeros(dropped), obs[: nq - dropped]])
     qvel = obs[nq - dropped : nq - dropped + nv]

@@ -24,6 +24,7 @@ REQUIRED_KEYS = (
     "schema_version",
     "agent",
     "task",
+    "env_id",
     "seed",
     "budget",
     "config",

@@ -13,6 +13,8 @@ import difflib
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 
+from gymnasium.envs.registration import parse_env_id
+
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol
 
@@ -61,6 +63,26 @@ _plugins_loaded = False
 def dataset_id(env: str, kind: str) -> str:
     """The suite's Minari id for one environment and dataset kind."""
     return f"offirl/{env}/{kind}-v0"
+
+
+def dataset_env(minari_id: str) -> str:
+    """The environment part of a suite dataset id: ``offirl/hopper/medium-v0`` -> ``hopper``."""
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    namespace, _, _ = parse_dataset_id(minari_id)
+    return (namespace or "").rsplit("/", 1)[-1]
+
+
+def sibling_dataset(minari_id: str, kind: str) -> str:
+    """The id of another kind of dataset of the same environment: ``(offirl/hopper/medium-v0, expert)`` ->
+    ``offirl/hopper/expert-v0``."""
+    return dataset_id(dataset_env(minari_id), kind)
+
+
+def env_family(env_id: str) -> str:
+    """The environment's name without namespace or version, as Gymnasium parses it: ``Hopper-v5`` -> ``Hopper``."""
+    _, name, _ = parse_env_id(env_id)
+    return name
 
 
 def register_task(spec: TaskSpec) -> TaskSpec:

@@ -4,6 +4,7 @@ import json
 
 from offirl_bench.leaderboard import build_leaderboard
 from offirl_bench.results import REQUIRED_KEYS, record_path, write_record
+from offirl_bench.tasks import get_task
 
 
 def write_run(results, label, task, seed, score, uses_true_reward=False, config=None, curve=None):
@@ -14,6 +15,7 @@ def write_run(results, label, task, seed, score, uses_true_reward=False, config=
         agent=label.split("+")[0],
         label=label,
         task=task,
+        env_id=get_task(task).env_id,
         seed=seed,
         budget="standard",
         config=config or {},

@@ -46,3 +46,12 @@ def test_plugin_tasks_come_from_entry_points(monkeypatch):
         task_module, "entry_points", lambda group: [FakeEntry()] if group == "offirl_bench.tasks" else []
     )
     assert "plugin-task" in registered_tasks()
+
+
+def test_ids_are_parsed_in_one_place():
+    from offirl_bench.tasks import dataset_env, env_family, sibling_dataset
+
+    assert dataset_env("offirl/halfcheetah/medium-v0") == "halfcheetah"
+    assert sibling_dataset("offirl/ant/random-v0", "expert") == "offirl/ant/expert-v0"
+    assert env_family("HalfCheetah-v5") == "HalfCheetah"
+    assert env_family("my_namespace/Hopper-v5") == "Hopper"
