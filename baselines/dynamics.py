@@ -258,7 +258,7 @@ def rollout_error(
     Start states and action sequences come from the data (episodes with at
     least ``horizon`` steps left); the model uses its elites' mean prediction.
     """
-    from offirl_bench.mujoco_state import real_rollouts
+    from baselines.mujoco_state import real_rollouts
 
     rng = np.random.default_rng(seed)
     same_episode = np.ones(len(data), dtype=bool)

@@ -10,10 +10,9 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from offirl_bench.errors import UserError
-from offirl_bench.results import DEFAULT_RESULTS_DIR, LEADERBOARD_RESULTS_DIR
+from offirl_bench.options import add_overrides_option, add_threads_option, folder, set_threads
+from offirl_bench.results import DEFAULT_RESULTS_DIR, LEADERBOARD_RESULTS_DIR, POLICY_WORKDIR
 from offirl_bench.tasks import ENVIRONMENTS, dataset_env, dataset_id
-
-POLICY_WORKDIR = Path.home() / ".cache" / "offirl-bench" / "policies"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,13 +48,6 @@ class OneLineParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
-def folder(raw: str) -> Path:
-    """An output folder named on the command line (an empty name is refused: it would mean the current one)."""
-    if not raw.strip():
-        raise argparse.ArgumentTypeError("an empty folder name; name the folder (use . for the current one)")
-    return Path(raw)
-
-
 def _interrupted(signum, frame):
     raise KeyboardInterrupt
 
@@ -75,7 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_leaderboard(commands)
     _add_datasets(commands)
     for entry in entry_points(group="offirl_bench.commands"):
-        entry.load()(commands)
+        try:
+            register = entry.load()
+        except ImportError as exc:  # a broken plugin costs its own command, not the others
+            print(f"offirl-bench: warning: command {entry.name!r} ({entry.value}) did not load: {exc}", file=sys.stderr)
+            continue
+        register(commands)
     return parser
 
 
@@ -174,30 +171,6 @@ def _add_datasets(commands) -> None:
     pick.add_argument("--env", required=True, choices=list(ENVIRONMENTS))
     pick.add_argument("--workdir", type=Path)
     pick.set_defaults(func=cmd_pick_policies)
-
-
-def add_overrides_option(parser, help_text: str) -> None:
-    """The ``--set KEY=VALUE ...`` option (several pairs per flag, and repeatable)."""
-    parser.add_argument(
-        "--set", dest="overrides", nargs="+", action="extend", default=[], metavar="KEY=VALUE", help=help_text
-    )
-
-
-def add_threads_option(parser, default: str = "auto") -> None:
-    """The ``--threads`` option, for commands that run torch."""
-    parser.add_argument(
-        "--threads",
-        default=default,
-        help=f"torch CPU threads: a number, or auto (the cores other processes leave free, "
-        f"looked at again every few seconds; see offirl_bench.threads) (default {default})",
-    )
-
-
-def set_threads(args) -> None:
-    """Apply ``--threads``."""
-    from offirl_bench.threads import parse_threads, use_threads
-
-    use_threads(parse_threads(args.threads))
 
 
 def cmd_tasks(args) -> None:

@@ -20,6 +20,9 @@ DEFAULT_RESULTS_DIR = Path("runs") / "results"
 """Where ``eval`` writes by default: a user's own runs never overwrite the published ones."""
 LEADERBOARD_RESULTS_DIR = Path("leaderboard") / "results"
 """The published run records that ``offirl-bench leaderboard`` reads by default."""
+POLICY_WORKDIR = Path.home() / ".cache" / "offirl-bench" / "policies"
+"""Where ``datasets train-policy`` keeps its runs, one folder per environment."""
+
 REQUIRED_KEYS = (
     "schema_version",
     "agent",

@@ -12,7 +12,7 @@ for env in "${envs[@]}"; do
     echo "== $(date -u +%H:%M:%S) SAC $env until return ${target[$env]}"
     .venv/bin/offirl-bench datasets train-policy --env "$env" --resume --threads 1 --stop-at-return "${target[$env]}" \
       --total-steps "$max_steps"
-    last=$(.venv/bin/python -c "from offirl_bench.behaviour import read_curve; from offirl_bench.cli import POLICY_WORKDIR; \
+    last=$(.venv/bin/python -c "from offirl_bench.behaviour import read_curve; from offirl_bench.results import POLICY_WORKDIR; \
 print(round(read_curve(POLICY_WORKDIR / '$env' / 'curve.csv')[-1]['eval_return']))")
     if [ "$last" -lt "${target[$env]}" ]; then
       echo "== $env stopped at $max_steps steps with return $last, below ${target[$env]}: raise max_steps and rerun"

@@ -163,9 +163,9 @@ def test_expert_fraction_sets_apart_that_share_of_the_real_rows():
 
     import torch
 
-    from baselines.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data
     from baselines.combo import ComboConfig, ComboLearner
     from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data
 
     data = synthetic_hopper_data(rows=1000)
     data.obs[:100, 0] = 1000.0  # the first 100 rows stand for D_E

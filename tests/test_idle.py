@@ -109,7 +109,7 @@ def test_state_action_conditioning_learns_the_target_policys_occupancy_from_off_
 
 
 def test_mmd_is_near_zero_for_one_distribution_and_grows_with_a_shift():
-    from baselines.idle_mmd import mmd_squared
+    from baselines.experiments.idle_mmd import mmd_squared
 
     rng = np.random.default_rng(0)
     x, y = rng.normal(size=(500, 3)), rng.normal(size=(500, 3))

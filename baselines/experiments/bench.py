@@ -18,10 +18,10 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from baselines.combo import ComboConfig, ComboLearner
 from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
-from offirl_bench.cli import add_threads_option, set_threads
 from offirl_bench.data import Transitions
 from offirl_bench.errors import UserError
 from offirl_bench.nn import fused_adam
+from offirl_bench.options import add_threads_option, set_threads
 from offirl_bench.results import write_file_atomically
 from offirl_bench.threads import adapt_threads
 

@@ -1,6 +1,6 @@
 """Train only a learned-cost agent's cost (no dynamics, no policy) on a task, then print its quantiles on each
 dataset of the task and its reward quality.
-Usage: python scripts/cost_distribution.py oril hopper-mixed [--set K=V ...]
+Usage: python -m baselines.experiments.cost_distribution oril hopper-mixed [--set K=V ...]
 
 The diagnostic behind the ORIL and TGR findings in leaderboard/diagnostics/README.md.
 """

@@ -1,6 +1,6 @@
 """Train a task's dynamics ensemble in float32 and with bfloat16 hidden layers (same data, seed and holdout),
 then print each one's holdout MSE and open-loop model error against the real simulator, step by step.
-Usage: python scripts/dynamics_precision.py hopper-mixed [--seed 0]
+Usage: python -m baselines.experiments.dynamics_precision hopper-mixed [--seed 0]
 
 The evidence behind ``model_precision=bfloat16`` (README, "bench"); ensembles come from and go to the cache.
 """

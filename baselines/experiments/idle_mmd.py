@@ -34,13 +34,13 @@ import numpy as np
 import torch
 
 from baselines.idle import IdleConfig, idle_batch, make_idle
-from offirl_bench.cli import add_overrides_option, add_threads_option, folder, set_threads
+from baselines.mujoco_state import set_state_from_obs
 from offirl_bench.config import check_config, parse_overrides
 from offirl_bench.data import load_offline_data
 from offirl_bench.dataset_builder import suite_datasets_dir
 from offirl_bench.errors import UserError
-from offirl_bench.mujoco_state import set_state_from_obs
 from offirl_bench.nn import load_actor
+from offirl_bench.options import add_overrides_option, add_threads_option, folder, set_threads
 from offirl_bench.results import save_figure_atomically, write_file_atomically
 from offirl_bench.tasks import dataset_env, get_task
 from offirl_bench.threads import ProgressBar
