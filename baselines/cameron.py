@@ -20,6 +20,7 @@ from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
 from baselines.cost import LearnedCostAgent, LearnedCostConfig
 from baselines.idle import GeneratorLoss, IdleConfig, idle_batch, make_idle
+from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
@@ -143,13 +144,12 @@ class CAMERON(LearnedCostAgent):
         self.starts = torch.as_tensor(data.all().episode_starts, device=self.device)
         self.exploratory = to_tensors(data.exploratory, self.device, ("obs", "action"))
         self.expert = to_tensors(data.expert, self.device, ("obs", "action"))
-        self.cost_buffer = {
-            "obs": torch.zeros(0, data.obs_dim, device=self.device),
-            "action": torch.zeros(0, data.act_dim, device=self.device),
-        }
+        shapes = {"obs": (data.obs_dim,), "action": (data.act_dim,)}
+        self.cost_buffer = RingBuffer(self.config.cost_buffer_size, shapes, self.device)
         self.iteration = 0
         if checkpoint is not None:
-            self._restore(checkpoint)
+            with logger.restoring():
+                self._restore(checkpoint)
 
     def _idle_config(self, discount: float) -> IdleConfig:
         c = self.config
@@ -232,16 +232,15 @@ class CAMERON(LearnedCostAgent):
         counts = torch.round(shares / shares.sum() * self.config.cost_samples).long().tolist()
         g = self.learner.generator
         sources = (idle_pairs, rollout_pairs, self.exploratory)
-        parts = [sample_rows(source, count, g) for count, source in zip(counts, sources) if count]
-        for key in self.cost_buffer:
-            merged = torch.cat([self.cost_buffer[key], *[p[key] for p in parts]])
-            self.cost_buffer[key] = merged[-self.config.cost_buffer_size :]
+        for count, source in zip(counts, sources):
+            if count:
+                self.cost_buffer.add(sample_rows(source, count, g))
 
     def _cost_step(self) -> float:
         """``cost_updates`` updates of ``-mean_Dcost log c - mean_DE log(1 - c)``."""
         g = self.learner.generator
         for _ in range(self.config.cost_updates):
-            policy = sample_rows(self.cost_buffer, self.config.cost_batch_size, g)
+            policy = self.cost_buffer.sample(self.config.cost_batch_size, g)
             expert = sample_rows(self.expert, self.config.cost_batch_size, g)
             with self.learner.sac.autocast():
                 z_policy = self.cost_net.logits(policy["obs"], policy["action"])
@@ -258,8 +257,7 @@ class CAMERON(LearnedCostAgent):
             "cost": self.cost_net.state_dict(),
             "cost_opt": self.cost_opt.state_dict(),
             "idle": {n: i.state_dict() for n, i in self.idle.items()},
-            "idle_opt": {n: i.optimiser_state() for n, i in self.idle.items()},
-            "cost_buffer": {k: v.cpu() for k, v in self.cost_buffer.items()},
+            "cost_buffer": self.cost_buffer.state_dict(),
             "iteration": self.iteration,
         }
 
@@ -268,8 +266,7 @@ class CAMERON(LearnedCostAgent):
         self.cost_opt.load_state_dict(checkpoint["cost_opt"])
         for name, idle in self.idle.items():
             idle.load_state_dict(checkpoint["idle"][name])
-            idle.load_optimiser_state(checkpoint["idle_opt"][name])
-        self.cost_buffer = {k: v.to(self.device) for k, v in checkpoint["cost_buffer"].items()}
+        self.cost_buffer.load_state_dict(checkpoint["cost_buffer"])
         self.iteration = checkpoint["iteration"]
 
     def run_extras(self) -> dict:

@@ -20,6 +20,7 @@ import torch
 from baselines.common import TorchAgent, actor_for, sample_rows
 from baselines.dynamics import DynamicsConfig, Precision, cached_dynamics, rollout_error
 from baselines.termination import termination_fn
+from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, FRACTION, NON_NEGATIVE, POSITIVE, Bound
 from offirl_bench.data import OfflineData, Transitions
 from offirl_bench.logger import Logger
@@ -166,43 +167,6 @@ class ComboConfig:
         )
 
 
-class ModelBuffer:
-    """A ring buffer of model transitions, resident on the device."""
-
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device: torch.device):
-        self.capacity, self.size, self.pointer = capacity, 0, 0
-        self.data = {
-            "obs": torch.zeros(capacity, obs_dim, device=device),
-            "action": torch.zeros(capacity, act_dim, device=device),
-            "next_obs": torch.zeros(capacity, obs_dim, device=device),
-            "done": torch.zeros(capacity, device=device),
-            "true_reward": torch.zeros(capacity, device=device),
-        }
-
-    def add(self, rows: dict[str, torch.Tensor]) -> None:
-        """Append rows, overwriting the oldest once full."""
-        n = len(rows["obs"])
-        idx = (self.pointer + torch.arange(n, device=rows["obs"].device)) % self.capacity
-        for key, value in rows.items():
-            self.data[key][idx] = value
-        self.pointer = (self.pointer + n) % self.capacity
-        self.size = min(self.size + n, self.capacity)
-
-    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        """A uniform batch of the stored rows."""
-        return sample_rows({k: v[: self.size] for k, v in self.data.items()}, batch_size, generator)
-
-    def state(self) -> dict:
-        """The buffer, for a checkpoint."""
-        return {"size": self.size, "pointer": self.pointer, **{k: v.cpu() for k, v in self.data.items()}}
-
-    def load_state(self, state: dict) -> None:
-        """Restore what :meth:`state` returned."""
-        self.size, self.pointer = state["size"], state["pointer"]
-        for key in self.data:
-            self.data[key].copy_(state[key])
-
-
 class ComboLearner:
     """SAC on mixed real and model batches with COMBO's conservative critic term."""
 
@@ -243,7 +207,8 @@ class ComboLearner:
         if real.reward is not None:
             self.real["true_reward"] = torch.as_tensor(real.reward, device=device)
         capacity = config.rollout_batch * config.rollout_horizon * config.rollout_retain
-        self.model_buffer = ModelBuffer(capacity, obs_dim, act_dim, device)
+        shapes = {"obs": (obs_dim,), "action": (act_dim,), "next_obs": (obs_dim,), "done": (), "true_reward": ()}
+        self.model_buffer = RingBuffer(capacity, shapes, device)
         self.terminated = termination_fn(env_id)
         self.beta = config.beta if config.beta >= 0 else BETA_BY_ENV.get(env_family(env_id), 5.0)
         low = torch.as_tensor(action_low, dtype=torch.float32, device=device)
@@ -331,31 +296,31 @@ class ComboLearner:
             pi_next, logp_next = sac.actor.sample(next_rep)
         states = torch.cat([obs_rep, obs_rep, obs_rep])
         actions = torch.cat([uniform, pi_now, pi_next])
+        # q_all: (critic 2, source 3: uniform / pi(s) / pi(s'), model state m, action sample)
         q_all = sac.q_values(states, actions).view(2, 3, m, samples)
         log_density = torch.stack([self.uniform_log_density.expand(m * samples), logp_now, logp_next]).view(
             1, 3, m, samples
         )
+        # importance-corrected Q, every source's samples side by side per state: (2, m, 3 * samples)
         corrected = (q_all - log_density).permute(0, 2, 1, 3).reshape(2, m, 3 * samples)
-        pushed_up = torch.logsumexp(corrected, dim=-1).mean(-1)
-        pushed_down = q[:, :n].mean(-1)
+        pushed_up = torch.logsumexp(corrected, dim=-1).mean(-1)  # cql_model_logsumexp, per critic: (2,)
+        pushed_down = q[:, :n].mean(-1)  # cql_real_q: Q on the batch's real rows, per critic: (2,)
         gap = pushed_up - pushed_down
         return self.beta * gap.sum(), {"cql_gap": gap.detach().mean()}
 
-    def state(self) -> dict:
-        """Everything needed to resume the learner."""
+    def state_dict(self) -> dict:
+        """Everything needed to resume the learner: weights and optimisers, model buffer, generator, counter."""
         return {
             "sac": self.sac.state_dict(),
-            "optim": self.sac.optimiser_state(),
-            "buffer": self.model_buffer.state(),
+            "buffer": self.model_buffer.state_dict(),
             "generator": self.generator.get_state(),
             "updates": self.updates,
         }
 
-    def load_state(self, state: dict) -> None:
-        """Restore what :meth:`state` returned."""
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         self.sac.load_state_dict(state["sac"])
-        self.sac.load_optimiser_state(state["optim"])
-        self.model_buffer.load_state(state["buffer"])
+        self.model_buffer.load_state_dict(state["buffer"])
         self.generator.set_state(state["generator"])
         self.updates = state["updates"]
 
@@ -416,8 +381,9 @@ class ModelBasedAgent(TorchAgent):
         checkpoint = logger.load_checkpoint()
         self.prepare_reward(data, logger, checkpoint)
         if checkpoint is not None:
-            self.learner.load_state(checkpoint["learner"])
-            torch.set_rng_state(checkpoint["torch_rng"])
+            with logger.restoring():
+                self.learner.load_state_dict(checkpoint["learner"])
+                torch.set_rng_state(checkpoint["torch_rng"])
         self.train_policy(logger)
 
     def prepare_reward(self, data: OfflineData, logger: Logger, checkpoint: dict | None) -> None:
@@ -447,7 +413,7 @@ class ModelBasedAgent(TorchAgent):
     def save_checkpoint(self, logger: Logger) -> None:
         """Write the learner's and the subclass's state."""
         logger.save_checkpoint(
-            {"learner": self.learner.state(), "torch_rng": torch.get_rng_state(), **self.checkpoint_extras()}
+            {"learner": self.learner.state_dict(), "torch_rng": torch.get_rng_state(), **self.checkpoint_extras()}
         )
 
     def run_extras(self) -> dict:

@@ -133,7 +133,8 @@ class LearnedCostAgent(ModelBasedAgent):
     def prepare_reward(self, data: OfflineData, logger: Logger, checkpoint: dict | None) -> None:
         """Learn the cost (or restore it from the checkpoint)."""
         if checkpoint is not None:
-            self.cost_net.load_state_dict(checkpoint["cost"])
+            with logger.restoring():
+                self.cost_net.load_state_dict(checkpoint["cost"])
             return
         keys = ("obs", "action", "timestep")
         expert = to_tensors(data.expert, self.device, keys)

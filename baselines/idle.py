@@ -184,12 +184,12 @@ class Idle(nn.Module):
         self.g_opt.step()
         return {"e_loss": e_loss.detach(), "g_loss": g_loss.detach(), "w_c": w_c.mean()}
 
-    def optimiser_state(self) -> dict:
-        """Both optimisers' states, for a checkpoint."""
+    def get_extra_state(self) -> dict:
+        """Both optimisers' states: ``state_dict()`` holds them beside the weights."""
         return {"e": self.e_opt.state_dict(), "g": self.g_opt.state_dict()}
 
-    def load_optimiser_state(self, state: dict) -> None:
-        """Restore what :meth:`optimiser_state` returned."""
+    def set_extra_state(self, state: dict) -> None:
+        """Restore what :meth:`get_extra_state` returned."""
         self.e_opt.load_state_dict(state["e"])
         self.g_opt.load_state_dict(state["g"])
 

@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from offirl_bench.buffer import RingBuffer
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import save_actor
@@ -53,51 +54,6 @@ class PolicyTrainingConfig:
     """The SAC learner's hyper-parameters."""
 
 
-class ReplayBuffer:
-    """A fixed-capacity buffer of transitions held as resident tensors."""
-
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device: torch.device):
-        self.capacity, self.size, self.device = capacity, 0, device
-        self.data = {
-            "obs": torch.zeros(capacity, obs_dim),
-            "action": torch.zeros(capacity, act_dim),
-            "reward": torch.zeros(capacity),
-            "next_obs": torch.zeros(capacity, obs_dim),
-            "done": torch.zeros(capacity),
-        }
-        self.data = {k: v.to(device) for k, v in self.data.items()}
-
-    def add(self, obs, action, reward, next_obs, done) -> None:
-        """Append one transition (the oldest is overwritten once full)."""
-        i = self.size % self.capacity
-        for key, value in (
-            ("obs", obs),
-            ("action", action),
-            ("reward", reward),
-            ("next_obs", next_obs),
-            ("done", done),
-        ):
-            self.data[key][i] = torch.as_tensor(value, dtype=torch.float32)
-        self.size += 1
-
-    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        """A uniform batch of stored transitions."""
-        idx = torch.randint(min(self.size, self.capacity), (batch_size,), generator=generator, device=self.device)
-        return {k: v[idx] for k, v in self.data.items()}
-
-    def state(self) -> dict:
-        """The filled part of the buffer, for a checkpoint."""
-        n = min(self.size, self.capacity)
-        return {"size": self.size, **{k: v[:n].cpu() for k, v in self.data.items()}}
-
-    def load_state(self, state: dict) -> None:
-        """Restore what :meth:`state` returned."""
-        self.size = state["size"]
-        n = min(self.size, self.capacity)
-        for k in self.data:
-            self.data[k][:n] = state[k].to(self.device)
-
-
 def train_policy(
     env_id: str,
     workdir: Path,
@@ -117,7 +73,8 @@ def train_policy(
     sac = SAC(
         obs_dim, act_dim, config.sac, torch.as_tensor(env.action_space.low), torch.as_tensor(env.action_space.high)
     ).to(device)
-    buffer = ReplayBuffer(config.total_steps, obs_dim, act_dim, device)
+    shapes = {"obs": (obs_dim,), "action": (act_dim,), "reward": (), "next_obs": (obs_dim,), "done": ()}
+    buffer = RingBuffer(config.total_steps, shapes, device)
     generator = torch.Generator(device=device).manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     progress = {"step": 0, "episodes": 0}
@@ -142,7 +99,8 @@ def _train_loop(env, env_id, sac, buffer, generator, rng, progress, config, work
     while progress["step"] < config.total_steps:
         action = _behaviour_action(env, sac, obs, progress["step"] < config.start_steps, rng)
         next_obs, reward, terminated, truncated, _ = env.step(action)
-        buffer.add(obs, action, reward, next_obs, float(terminated))
+        row = {"obs": obs, "action": action, "reward": reward, "next_obs": next_obs, "done": float(terminated)}
+        buffer.add({k: np.asarray(v, dtype=np.float32)[None] for k, v in row.items()})
         obs = next_obs
         if terminated or truncated:
             progress["episodes"] += 1
@@ -208,8 +166,7 @@ def _append_curve(path: Path, row: dict) -> None:
 def _save_state(path: Path, sac, buffer, generator, progress, config) -> None:
     state = {
         "sac": sac.state_dict(),
-        "optim": sac.optimiser_state(),
-        "buffer": buffer.state(),
+        "buffer": buffer.state_dict(),
         "generator": generator.get_state(),
         "torch_rng": torch.get_rng_state(),
         "progress": dict(progress),
@@ -223,12 +180,14 @@ def _load_state(path: Path, sac, buffer, generator) -> dict:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise UserError(f"cannot read training checkpoint {path}: {exc}") from exc
-    sac.load_state_dict(state["sac"])
-    sac.load_optimiser_state(state["optim"])
-    buffer.load_state(state["buffer"])
-    generator.set_state(state["generator"])
-    torch.set_rng_state(state["torch_rng"])
-    return dict(state["progress"])
+    try:
+        sac.load_state_dict(state["sac"])
+        buffer.load_state_dict(state["buffer"])
+        generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        return dict(state["progress"])
+    except (KeyError, RuntimeError) as exc:
+        raise UserError(f"training checkpoint {path} is not one this version can resume: {exc}") from exc
 
 
 def read_curve(path: Path) -> list[dict]:

@@ -15,6 +15,7 @@ import io
 import sys
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -135,6 +136,19 @@ class Logger:
             self._flush(section)
         self._earlier_train_s = blob["train_s"]
         return blob["agent"]
+
+    @contextmanager
+    def restoring(self):
+        """Around restoring an agent from :meth:`load_checkpoint`'s answer: a checkpoint that does not fit the
+        agent (written by another version of it) becomes a one-line error, and the run folder stays as it is."""
+        try:
+            yield
+        except (KeyError, RuntimeError, ValueError) as exc:
+            detail = " ".join(str(exc).split())[:200]
+            raise UserError(
+                f"checkpoint {self.checkpoint_path} does not fit this version of the agent ({type(exc).__name__}: "
+                f"{detail}); continue it with the version that wrote it, or run without --resume to start afresh"
+            ) from exc
 
     def close(self) -> None:
         """Close the TensorBoard writer (the CSV files are complete after every row)."""

@@ -129,16 +129,17 @@ class SAC(nn.Module):
         target = list(self.critic_target.parameters())
         torch._foreach_lerp_(target, online, self.config.tau)
 
-    def optimiser_state(self) -> dict:
-        """The three optimisers' states, for a resumable checkpoint."""
+    def get_extra_state(self) -> dict:
+        """The three optimisers' states: ``state_dict()`` holds them beside the weights, so that one
+        ``load_state_dict`` resumes training."""
         return {
             "actor": self.actor_opt.state_dict(),
             "critic": self.critic_opt.state_dict(),
             "alpha": self.alpha_opt.state_dict(),
         }
 
-    def load_optimiser_state(self, state: dict) -> None:
-        """Restore what :meth:`optimiser_state` returned."""
+    def set_extra_state(self, state: dict) -> None:
+        """Restore what :meth:`get_extra_state` returned."""
         self.actor_opt.load_state_dict(state["actor"])
         self.critic_opt.load_state_dict(state["critic"])
         self.alpha_opt.load_state_dict(state["alpha"])

@@ -205,6 +205,21 @@ def test_unreadable_checkpoint_on_resume_is_one_line(tiny_suite, tmp_path, capsy
     assert err[-1].startswith("offirl-bench: error: bc: cannot read checkpoint")
 
 
+def test_a_checkpoint_of_another_version_is_one_line_and_kept(tiny_suite, tmp_path, capsys):
+    import torch
+
+    run_dir = tmp_path / "hopper-medium" / "combo@smoke" / "seed-0"
+    run_dir.mkdir(parents=True)
+    old = {"agent": {"learner": {"sac": {}, "optim": {}}}, "metrics_rows": {}, "train_s": 1.0}
+    torch.save(old, run_dir / "checkpoint.pt")
+    before = (run_dir / "checkpoint.pt").read_bytes()
+    args = ("eval", "--agent", "combo", "--task", "hopper-medium", "--budget", "smoke", "--resume", "--out", tmp_path)
+    assert run_cli(*args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "does not fit this version of the agent" in err[-1] and "without --resume" in err[-1]
+    assert (run_dir / "checkpoint.pt").read_bytes() == before
+
+
 def test_train_policy_stops_at_the_return_asked_for(tmp_path):
     """``--stop-at-return`` ends the run at the first evaluation that reaches it, and the run stays resumable."""
     from offirl_bench.behaviour import read_curve
