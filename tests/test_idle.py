@@ -149,3 +149,6 @@ def test_idle_mmd_command_writes_its_csv_and_figure(tiny_suite, tmp_path):
         assert all(np.isfinite(float(r[baseline])) for r in rows), baseline
     assert len(rows) == 2 * 2 * 3  # policies x generator losses x evaluations
     assert (tmp_path / "hopper-mixed.png").stat().st_size > 1000
+    (tmp_path / "hopper-mixed.png").unlink()
+    assert main(["idle-mmd", "--task", "hopper-mixed", "--redraw", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "hopper-mixed.png").stat().st_size > 1000

@@ -273,12 +273,20 @@ def plot(rows: list[dict], path: Path, task_id: str) -> None:
         ax.axhline(first["reference_mmd"], color="k", ls="--", lw=0.8, label="real vs real")
         ax.set(title=f"{name} (return {first['policy_return']:.0f}), g = {discount}", xlabel="Idle updates")
         ax.set_ylabel("MMD² to real future pairs")
-        ax.set_yscale("symlog", linthresh=1e-3)
+        ax.set_ylim(bottom=min(0.0, first["reference_mmd"]) - 0.005)
     axes[0][0].legend(fontsize=7)
     fig.suptitle(f"Idle on {task_id}: generated (solid) and E-resampled (dotted) pairs against the baselines")
     fig.tight_layout()
     save_figure_atomically(fig, path)
     plt.close(fig)
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The rows of a CSV that :func:`run_experiment` wrote, numbers as numbers (to draw its figure again)."""
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    text = {"policy", "generator_loss"}
+    return [{k: (v if k in text else float(v)) for k, v in row.items()} for row in rows]
 
 
 def idle_policies(env: str) -> list[dict]:
@@ -303,12 +311,15 @@ def register(commands) -> None:
     p.add_argument("--starts", type=int, default=300, help="start states (and real samples) per MMD estimate")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=folder, default=Path("leaderboard") / "idle-mmd")
+    p.add_argument("--redraw", action="store_true", help="only draw the figure again from the CSV in --out")
     add_overrides_option(p, "IdleConfig fields for every learner, e.g. --set lr=3e-4 batch_size=512")
     add_threads_option(p)
     p.set_defaults(func=_cmd)
 
 
 def _cmd(args) -> None:
+    if args.redraw:
+        return _redraw(args.out / f"{get_task(args.task).id}.csv", args.task)
     if args.updates < 1 or args.eval_every < 1 or args.starts < 2 or args.seed < 0:
         raise UserError("idle-mmd needs --updates and --eval-every >= 1, --starts >= 2 and --seed >= 0")
     if any(not 0 <= d < 1 for d in args.discount):
@@ -332,3 +343,14 @@ def _cmd(args) -> None:
         overrides,
     )
     print(f"wrote {path} and {path.with_suffix('.png')}")
+
+
+def _redraw(csv_path: Path, task_id: str) -> None:
+    if not csv_path.exists():
+        raise UserError(f"{csv_path} is missing: run idle-mmd without --redraw first")
+    try:
+        rows = read_rows(csv_path)
+        plot(rows, csv_path.with_suffix(".png"), task_id)
+    except (KeyError, ValueError) as exc:
+        raise UserError(f"{csv_path} is not a CSV that idle-mmd wrote ({type(exc).__name__}: {exc})") from exc
+    print(f"wrote {csv_path.with_suffix('.png')}")
