@@ -161,11 +161,9 @@ def test_roc_auc_on_hand_computed_cases(scores, positive, auc):
 def test_expert_fraction_sets_apart_that_share_of_the_real_rows():
     import dataclasses
 
-    import torch
-
-    from baselines.combo import ComboConfig, ComboLearner
+    from baselines.combo import ComboConfig
     from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
-    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data
+    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data, synthetic_learner
 
     data = synthetic_hopper_data(rows=1000)
     data.obs[:100, 0] = 1000.0  # the first 100 rows stand for D_E
@@ -174,16 +172,6 @@ def test_expert_fraction_sets_apart_that_share_of_the_real_rows():
     )
     for fraction, expected in ((0.25, 16), (-1.0, None)):
         config = dataclasses.replace(make_config(ComboConfig, "smoke"), expert_fraction=fraction)
-        learner = ComboLearner(
-            config,
-            data,
-            model,
-            "Hopper-v5",
-            -np.ones(ACT_DIM),
-            np.ones(ACT_DIM),
-            torch.Generator().manual_seed(0),
-            torch.device("cpu"),
-            expert_rows=100,
-        )
+        learner = synthetic_learner(config, data, model, expert_rows=100)
         from_expert = int((learner.sample_real(64)["obs"][:, 0] == 1000.0).sum())
         assert from_expert == expected if expected is not None else from_expert < 16

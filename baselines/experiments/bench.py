@@ -46,6 +46,21 @@ def synthetic_hopper_data(rows: int = ROWS, seed: int = 0) -> Transitions:
     )
 
 
+def synthetic_learner(config, data: Transitions, model, expert_rows: int = 0) -> ComboLearner:
+    """A COMBO learner on synthetic Hopper-shaped data (actions in [-1, 1], the CPU, generator seed 0)."""
+    return ComboLearner(
+        config,
+        data,
+        model,
+        "Hopper-v5",
+        -np.ones(ACT_DIM),
+        np.ones(ACT_DIM),
+        torch.Generator().manual_seed(0),
+        torch.device("cpu"),
+        expert_rows=expert_rows,
+    )
+
+
 def matmul_gflops(size: int = 1024, repeats: int = 20, dtype: torch.dtype = torch.float32) -> float:
     """Measured matrix-multiply throughput (GFLOP/s) in ``dtype``, median of ``repeats`` square products."""
     a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
@@ -92,17 +107,7 @@ def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10, 
         rollout_batch=5000,
         precision=precision,
     )
-    model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(), with_reward=True)
-    learner = ComboLearner(
-        config,
-        data,
-        model,
-        "Hopper-v5",
-        -np.ones(ACT_DIM),
-        np.ones(ACT_DIM),
-        torch.Generator().manual_seed(0),
-        torch.device("cpu"),
-    )
+    learner = synthetic_learner(config, data, DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(), with_reward=True))
     learner.rollout()
     learner.updates = 1
     return lambda: learner.update(lambda b: b["true_reward"])
