@@ -10,7 +10,7 @@ updates on the reward ``-c``. The leaderboard scores the final policy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import torch
@@ -19,9 +19,9 @@ from torch.nn import functional as F
 from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
 from baselines.cost import LearnedCostAgent, LearnedCostConfig
-from baselines.idle import GeneratorLoss, IdleConfig, idle_batch, make_idle
+from baselines.idle import IdleConfig, idle_batch, make_idle
 from offirl_bench.buffer import RingBuffer
-from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE, POSITIVE
+from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
 from offirl_bench.nn import fused_adam
@@ -43,18 +43,8 @@ class CameronConfig(LearnedCostConfig):
     """Discount of the second Idle learner (the first uses ``gamma``)."""
     idle_updates: int = 1_000
     """Idle updates per discount per iteration."""
-    idle_hidden: int = 64
-    """Units per hidden layer of E and G."""
-    idle_layers: int = 3
-    """Hidden layers of E and G."""
-    idle_lr: float = 1e-4
-    """Learning rate of E and G."""
-    idle_batch_size: int = 256
-    """Rows per Idle batch."""
-    idle_lambda: float = 0.03
-    """Weight of Idle's adversarial constraint."""
-    idle_generator_loss: GeneratorLoss = "adversarial"
-    """Idle's generator loss: ``adversarial`` (the paper's) or ``weighted_mle`` (see ``baselines.idle``)."""
+    idle: IdleConfig = field(default_factory=IdleConfig)
+    """Both Idle learners (``idle.lr``, ``idle.generator_loss``, ...; their discounts are ``gamma`` and ``eta``)."""
     resample_pool: int = 4_096
     """Pairs of ``D`` resampled by ``E_gamma`` odds for the ``mu_Rollout`` starts."""
     resampled_rollouts: int = 128
@@ -76,8 +66,8 @@ class CameronConfig(LearnedCostConfig):
             "iterations": 3,
             "updates": 30,
             "idle_updates": 5,
-            "idle_hidden": 8,
-            "idle_batch_size": 16,
+            "idle.hidden": 8,
+            "idle.batch_size": 16,
             "resample_pool": 64,
             "resampled_rollouts": 8,
             "cost_samples": 64,
@@ -108,9 +98,6 @@ class CameronConfig(LearnedCostConfig):
         **dict.fromkeys(
             (
                 "iterations",
-                "idle_hidden",
-                "idle_layers",
-                "idle_batch_size",
                 "resample_pool",
                 "resampled_rollouts",
                 "cost_samples",
@@ -119,8 +106,6 @@ class CameronConfig(LearnedCostConfig):
             AT_LEAST_ONE,
         ),
         "idle_updates": NON_NEGATIVE,
-        "idle_lr": POSITIVE,
-        "idle_lambda": NON_NEGATIVE,
         "eta": DISCOUNT,
         "f_A": NON_NEGATIVE,
         "f_B": NON_NEGATIVE,
@@ -137,7 +122,7 @@ class CAMERON(LearnedCostAgent):
         """Build the two Idle learners, the cost optimiser and the cost replay buffer (restored when resuming)."""
         real = self.learner.real
         self.idle = {
-            name: make_idle(real, self._idle_config(discount))
+            name: make_idle(real, discount, self.config.idle)
             for name, discount in (("gamma", self.config.gamma), ("eta", self.config.eta))
         }
         self.cost_opt = fused_adam(self.cost_net.parameters(), self.config.cost_lr)
@@ -150,19 +135,6 @@ class CAMERON(LearnedCostAgent):
         if checkpoint is not None:
             with logger.restoring():
                 self._restore(checkpoint)
-
-    def _idle_config(self, discount: float) -> IdleConfig:
-        c = self.config
-        return IdleConfig(
-            discount=discount,
-            hidden=c.idle_hidden,
-            layers=c.idle_layers,
-            lr=c.idle_lr,
-            batch_size=c.idle_batch_size,
-            lam=c.idle_lambda,
-            generator_loss=c.idle_generator_loss,
-            precision=c.precision,
-        )
 
     def policy_sample(self, states: torch.Tensor) -> torch.Tensor:
         """Actions of the current policy (sampled), for Idle's targets."""
@@ -194,7 +166,7 @@ class CAMERON(LearnedCostAgent):
         for name, idle in self.idle.items():
             for _ in range(self.config.idle_updates):
                 out = idle.update(
-                    idle_batch(self.learner.real, self.config.idle_batch_size, self.learner.generator),
+                    idle_batch(self.learner.real, self.config.idle.batch_size, self.learner.generator),
                     self.policy_sample,
                     self.learner.generator,
                 )
@@ -217,7 +189,8 @@ class CAMERON(LearnedCostAgent):
         g, real = self.learner.generator, self.learner.real
         pool = torch.randint(len(real["obs"]), (self.config.resample_pool,), generator=g, device=self.device)
         s0 = self.starts[torch.randint(len(self.starts), (len(pool),), generator=g, device=self.device)]
-        log_odds = self.idle["gamma"].log_ratio(s0, real["obs"][pool], real["action"][pool])
+        a0 = self.policy_sample(s0) if self.config.idle.condition == "state_action" else None
+        log_odds = self.idle["gamma"].log_ratio(s0, real["obs"][pool], real["action"][pool], a0)
         picked = torch.multinomial(
             torch.softmax(log_odds, 0), self.config.resampled_rollouts, replacement=True, generator=g
         )

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import torch
@@ -72,27 +72,14 @@ class ComboConfig:
     """Updates between resumable checkpoints."""
     eval_every: int = 2_000
     """Learner updates between learning-curve points (the suite's evaluator on the task's protocol; 0: none)."""
-    model_members: int = 7
-    """Dynamics ensemble members."""
-    model_elites: int = 5
-    """Members kept as elites."""
-    model_hidden: int = 200
-    """Units per hidden layer of each member."""
-    model_layers: int = 4
-    """Hidden layers of each member."""
-    model_updates_per_epoch: int = 1_000
-    """Ensemble updates between holdout evaluations."""
-    model_max_epochs: int = 20
-    """Upper bound on ensemble epochs (early stopping usually ends sooner)."""
-    model_patience: int = 5
-    """Epochs without a 1% holdout improvement before stopping."""
+    dynamics: DynamicsConfig = field(default_factory=lambda: DynamicsConfig(max_epochs=20))
+    """The dynamics ensemble and its training (``dynamics.members``, ``dynamics.lr``, ...)."""
     model_error_starts: int = 100
     """Start states of the 5-step model-error check against the real simulator (0 skips it)."""
     precision: Precision = "float32"
-    """``float32``, or ``bfloat16`` for the learner's actor and critics, the cost network and CAMERON's Idle
-    networks (autocast; float32 weights, optimiser state and losses). Not a default: see ``offirl-bench bench``."""
-    model_precision: Precision = "float32"
-    """``float32``, or ``bfloat16`` for the ensemble's hidden-to-hidden layers (faster on CPUs with AMX and on GPUs)."""
+    """``float32``, or ``bfloat16`` for the learner's actor and critics and the cost network (autocast; float32
+    weights, optimiser state and losses). Not a default: see ``offirl-bench bench``. The ensemble has its own,
+    ``dynamics.precision``, and CAMERON's Idle ``idle.precision``."""
 
     BUDGETS: ClassVar[dict] = {
         "smoke": {
@@ -105,19 +92,19 @@ class ComboConfig:
             "updates": 30,
             "log_every": 10,
             "checkpoint_every": 15,
-            "model_members": 3,
-            "model_elites": 2,
-            "model_hidden": 16,
-            "model_layers": 2,
-            "model_updates_per_epoch": 10,
-            "model_max_epochs": 2,
+            "dynamics.members": 3,
+            "dynamics.elites": 2,
+            "dynamics.hidden": 16,
+            "dynamics.layers": 2,
+            "dynamics.updates_per_epoch": 10,
+            "dynamics.max_epochs": 2,
             "model_error_starts": 5,
             "eval_every": 0,
         },
         "standard": {"lr": 3e-4},
         "paper": {
             "updates": 750_000,
-            "model_max_epochs": 200,
+            "dynamics.max_epochs": 200,
             "rollout_batch": 50_000,
             "rollout_every": 1_000,
             "eval_every": 25_000,
@@ -135,13 +122,6 @@ class ComboConfig:
                 "rollout_retain",
                 "log_every",
                 "checkpoint_every",
-                "model_members",
-                "model_elites",
-                "model_hidden",
-                "model_layers",
-                "model_updates_per_epoch",
-                "model_max_epochs",
-                "model_patience",
             ),
             AT_LEAST_ONE,
         ),
@@ -152,19 +132,6 @@ class ComboConfig:
         "beta": Bound(-1),
         "expert_fraction": Bound(-1, 1),
     }
-
-    def dynamics(self) -> DynamicsConfig:
-        """The ensemble's own config."""
-        return DynamicsConfig(
-            members=self.model_members,
-            elites=self.model_elites,
-            hidden=self.model_hidden,
-            layers=self.model_layers,
-            updates_per_epoch=self.model_updates_per_epoch,
-            max_epochs=self.model_max_epochs,
-            patience=self.model_patience,
-            precision=self.model_precision,
-        )
 
 
 class ComboLearner:
@@ -353,7 +320,7 @@ class ModelBasedAgent(TorchAgent):
         self.model, self.model_report = cached_dynamics(
             everything,
             data.env_id,
-            self.config.dynamics(),
+            self.config.dynamics,
             self.dynamics_with_reward,
             self.seed,
             self.device,

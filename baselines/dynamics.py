@@ -21,7 +21,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, get_args
+from typing import ClassVar, Literal, get_args
 
 import numpy as np
 import torch
@@ -29,6 +29,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from baselines.termination import termination_fn
+from offirl_bench.config import AT_LEAST_ONE, POSITIVE
 from offirl_bench.data import Transitions
 from offirl_bench.nn import EnsembleLinear, fused_adam
 from offirl_bench.results import save_torch_atomically
@@ -43,16 +44,36 @@ class DynamicsConfig:
     """Hyper-parameters of the dynamics ensemble and its training."""
 
     members: int = 7
+    """Ensemble members."""
     elites: int = 5
+    """Members kept as elites (the lowest holdout error)."""
     hidden: int = 200
+    """Units per hidden layer of each member."""
     layers: int = 4
+    """Hidden layers of each member."""
     lr: float = 1e-3
+    """Learning rate of the ensemble."""
     batch_size: int = 256
+    """Transitions per member per update."""
     holdout: int = 1000
+    """Transitions held out to pick the elites and to stop early."""
     updates_per_epoch: int = 1000
+    """Ensemble updates between holdout evaluations."""
     max_epochs: int = 100
+    """Upper bound on epochs (early stopping usually ends sooner)."""
     patience: int = 5
+    """Epochs without a 1% holdout improvement before stopping."""
     precision: Precision = "float32"
+    """``float32``, or ``bfloat16`` for the hidden-to-hidden layers (faster on CPUs with AMX and on GPUs)."""
+
+    BOUNDS: ClassVar[dict] = {
+        **dict.fromkeys(
+            ("members", "elites", "hidden", "layers", "batch_size", "holdout", "updates_per_epoch", "max_epochs"),
+            AT_LEAST_ONE,
+        ),
+        "patience": AT_LEAST_ONE,
+        "lr": POSITIVE,
+    }
 
     def __post_init__(self):
         if self.precision not in PRECISIONS:

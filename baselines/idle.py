@@ -18,7 +18,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE, POSITIVE
+from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, fused_adam, mlp
 
 PolicySampler = Callable[[torch.Tensor], torch.Tensor]
@@ -30,7 +30,6 @@ class IdleConfig:
     """Hyper-parameters of one Idle learner (the paper's appendix values by default)."""
 
     BOUNDS: ClassVar[dict] = {
-        "discount": DISCOUNT,
         "hidden": AT_LEAST_ONE,
         "layers": AT_LEAST_ONE,
         "lr": POSITIVE,
@@ -39,8 +38,6 @@ class IdleConfig:
         "clip_scale": POSITIVE,
     }
 
-    discount: float = 0.99
-    """The discount ``g`` of the occupancy."""
     hidden: int = 64
     """Units per hidden layer of E and G."""
     layers: int = 3
@@ -65,12 +62,13 @@ class IdleConfig:
 
 
 class Idle(nn.Module):
-    """The evaluation function E and the generator G for one discount."""
+    """The evaluation function E and the generator G of the occupancy of one discount ``g``."""
 
     def __init__(
         self,
         obs_dim: int,
         act_dim: int,
+        discount: float,
         config: IdleConfig,
         obs_mean: torch.Tensor,
         obs_std: torch.Tensor,
@@ -88,7 +86,8 @@ class Idle(nn.Module):
         self.register_buffer("act_std", act_std.float().clamp_min(1e-6))
         self.e_opt = fused_adam(self.evaluator.parameters(), config.lr)
         self.g_opt = fused_adam(self.generator_net.parameters(), config.lr)
-        self.max_weight = config.clip_scale / (1.0 - config.discount)
+        self.discount = discount
+        self.max_weight = config.clip_scale / (1.0 - discount)
 
     def _pair(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
         return torch.cat([(s_plus - self.obs_mean) / self.obs_std, (a_plus - self.act_mean) / self.act_std], -1)
@@ -154,7 +153,7 @@ class Idle(nn.Module):
             return self._update(batch, policy, generator)
 
     def _update(self, batch: dict, policy: PolicySampler, generator: torch.Generator | None) -> dict:
-        g = self.config.discount
+        g = self.discount
         s_t, a_t, s_t1, s = batch["s_t"], batch["a_t"], batch["s_t1"], batch["s"]
         future = self._pair(batch["s_plus"], batch["a_plus"])
         hat = self._pair(batch["s_hat"], batch["a_hat"])
@@ -215,9 +214,8 @@ def idle_batch(tensors: dict[str, torch.Tensor], batch_size: int, generator: tor
     }
 
 
-def make_idle(data_tensors: dict[str, torch.Tensor], config: IdleConfig) -> Idle:
-    """An Idle learner standardised on the data's states and actions."""
+def make_idle(data_tensors: dict[str, torch.Tensor], discount: float, config: IdleConfig) -> Idle:
+    """An Idle learner of the occupancy of ``discount``, standardised on the data's states and actions."""
     obs, action = data_tensors["obs"], data_tensors["action"]
-    return Idle(obs.shape[1], action.shape[1], config, obs.mean(0), obs.std(0), action.mean(0), action.std(0)).to(
-        obs.device
-    )
+    stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
+    return Idle(obs.shape[1], action.shape[1], discount, config, *stats).to(obs.device)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import signal
 import sys
 from importlib.metadata import entry_points
@@ -196,12 +195,11 @@ def cmd_agents(args) -> None:
 
 def _show_agent(cls) -> None:
     from offirl_bench.agents import config_class
-    from offirl_bench.config import budgets_of, field_docs
+    from offirl_bench.config import budgets_of, field_docs, leaf_values
 
     docs = field_docs(config_class(cls))
-    for f in dataclasses.fields(config_class(cls)):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        print(f"{f.name} = {default!r}\n    {docs.get(f.name, '')}")
+    for key, default in leaf_values(config_class(cls)()).items():
+        print(f"{key} = {default!r}\n    {docs.get(key, '')}")
     for budget, values in budgets_of(config_class(cls)).items():
         print(f"budget {budget}: {values or '(the defaults)'}")
 

@@ -7,6 +7,10 @@ Budgets are a class attribute ``BUDGETS = {"smoke": {...}, "standard": {...},
 Valid ranges are a class attribute ``BOUNDS = {"lr": POSITIVE, ...}`` (merged along
 the class's bases); every number must also be finite. A config is checked when it is
 made, before any work starts.
+
+A field may itself be a config dataclass (``CameronConfig.idle: IdleConfig``): its
+fields are named with a dot everywhere (``--set idle.lr=3e-4``, budgets, run
+identities, ``agents --show``), and each is checked against its own class's bounds.
 """
 
 from __future__ import annotations
@@ -68,7 +72,46 @@ def make_config(config_cls: type, budget: str = "standard", overrides: list[str]
         raise UserError(f"unknown budget {budget!r} for {config_cls.__name__}; choose from {', '.join(budgets)}")
     values = dict(budgets[budget])
     values.update(parse_overrides(config_cls, overrides or []))
-    return check_config(config_cls(**values))
+    return check_config(with_values(config_cls(), values))
+
+
+def leaf_fields(config_cls: type, prefix: str = "") -> dict[str, tuple[type, str, object]]:
+    """Every settable field by dotted name, with the class that owns it, its own name and its type annotation."""
+    types = typing.get_type_hints(config_cls)
+    leaves: dict[str, tuple[type, str, object]] = {}
+    for f in dataclasses.fields(config_cls):
+        if isinstance(types[f.name], type) and dataclasses.is_dataclass(types[f.name]):
+            leaves.update(leaf_fields(types[f.name], f"{prefix}{f.name}."))
+        else:
+            leaves[prefix + f.name] = (config_cls, f.name, types[f.name])
+    return leaves
+
+
+def leaf_values(config, prefix: str = "") -> dict[str, object]:
+    """Every field's value by dotted name."""
+    values: dict[str, object] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            values.update(leaf_values(value, f"{prefix}{f.name}."))
+        else:
+            values[prefix + f.name] = value
+    return values
+
+
+def with_values(config, values: dict[str, object]):
+    """A copy of ``config`` with the dotted field names in ``values`` set."""
+    direct: dict[str, object] = {}
+    nested: dict[str, dict[str, object]] = {}
+    for key, value in values.items():
+        head, dot, rest = key.partition(".")
+        if dot:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            direct[key] = value
+    for head, inner in nested.items():
+        direct[head] = with_values(getattr(config, head), inner)
+    return dataclasses.replace(config, **direct)
 
 
 def bounds_of(config_cls: type) -> dict[str, Bound]:
@@ -90,22 +133,24 @@ def ablation_groups(config_cls: type) -> dict[str, tuple[str, ...]]:
 
 def check_config(config):
     """``config`` if every number in it is finite and within its field's bounds, else a one-line error."""
-    bounds = bounds_of(type(config))
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
+    leaves = leaf_fields(type(config))
+    for key, value in leaf_values(config).items():
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             continue
         if not math.isfinite(value):
-            raise UserError(f"bad value {value!r} for {f.name}: must be a finite number")
-        if f.name in bounds and not bounds[f.name].admits(value):
-            raise UserError(f"bad value {value!r} for {f.name}: must be {bounds[f.name]}")
+            raise UserError(f"bad value {value!r} for {key}: must be a finite number")
+        owner, name, _ = leaves[key]
+        bound = bounds_of(owner).get(name)
+        if bound is not None and not bound.admits(value):
+            raise UserError(f"bad value {value!r} for {key}: must be {bound}")
     return config
 
 
 def parse_overrides(config_cls: type, overrides: list[str]) -> dict:
-    """Turn ``["key=value", ...]`` into typed field values, rejecting unknown keys and bad values."""
-    types = typing.get_type_hints(config_cls)
-    names = [f.name for f in dataclasses.fields(config_cls)]
+    """Turn ``["key=value", ...]`` into typed field values (dotted keys for nested configs), rejecting unknown keys
+    and bad values."""
+    leaves = leaf_fields(config_cls)
+    names = list(leaves)
     values = {}
     for item in overrides:
         key, sep, raw = item.partition("=")
@@ -115,7 +160,7 @@ def parse_overrides(config_cls: type, overrides: list[str]) -> dict:
             close = difflib.get_close_matches(key, names, n=1)
             hint = f"; did you mean {close[0]}?" if close else f"; fields: {', '.join(names)}"
             raise UserError(f"unknown config key {key!r} for {config_cls.__name__}{hint}")
-        values[key] = parse_value(key, raw, types[key])
+        values[key] = parse_value(key, raw, leaves[key][2])
     return values
 
 
@@ -150,19 +195,22 @@ def parse_value(key: str, raw: str, annotation) -> object:
 
 def config_identity(config, budget: str) -> dict:
     """The fields that differ from the budget's own values: what makes a run a distinct leaderboard row."""
-    reference = make_config(type(config), budget)
+    reference = leaf_values(make_config(type(config), budget))
     return {
-        f.name: getattr(config, f.name)
-        for f in dataclasses.fields(config)
-        if f.name not in BOOKKEEPING_FIELDS and getattr(config, f.name) != getattr(reference, f.name)
+        key: value
+        for key, value in leaf_values(config).items()
+        if key not in BOOKKEEPING_FIELDS and value != reference[key]
     }
 
 
 def field_docs(config_cls: type) -> dict[str, str]:
-    """The docstring under each field of a dataclass (and of the dataclasses it extends), by field name."""
+    """The docstring under each field of a dataclass (and of the dataclasses it extends), by dotted field name."""
     docs: dict[str, str] = {}
-    for cls in reversed(config_cls.__mro__[:-1]):
-        docs.update(_own_field_docs(cls))
+    for key, (owner, name, _) in leaf_fields(config_cls).items():
+        own: dict[str, str] = {}
+        for cls in reversed(owner.__mro__[:-1]):
+            own.update(_own_field_docs(cls))
+        docs[key] = own.get(name, "")
     return docs
 
 

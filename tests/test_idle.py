@@ -60,10 +60,8 @@ def off_policy_data(n: int, rng) -> dict[str, torch.Tensor]:
 def trained_idle(g: float, generator_loss: str, updates: int = 4000, data=None, condition: str = "state", **fields):
     torch.manual_seed(0)
     data = linear_gaussian_data(20_000, np.random.default_rng(0)) if data is None else data
-    config = IdleConfig(
-        discount=g, lr=1e-3, hidden=64, layers=2, generator_loss=generator_loss, condition=condition, **fields
-    )
-    idle = make_idle(data, config)
+    config = IdleConfig(lr=1e-3, hidden=64, layers=2, generator_loss=generator_loss, condition=condition, **fields)
+    idle = make_idle(data, g, config)
     generator = torch.Generator().manual_seed(0)
     policy = behaviour_policy(generator)
     for _ in range(updates):

@@ -2,7 +2,7 @@
 then print each one's holdout MSE and open-loop model error against the real simulator, step by step.
 Usage: python -m baselines.experiments.dynamics_precision hopper-mixed [--seed 0]
 
-The evidence behind ``model_precision=bfloat16`` (README, "bench"); ensembles come from and go to the cache.
+The evidence behind ``dynamics.precision=bfloat16`` (README, "bench"); ensembles come from and go to the cache.
 """
 
 import argparse
@@ -23,8 +23,8 @@ def main(task_id: str, seed: int) -> None:
     data = load_offline_data(get_task(task_id))
     everything = data.all()
     for precision in PRECISIONS:
-        config = make_config(ComboConfig, "standard", [f"model_precision={precision}"])
-        model, report = cached_dynamics(everything, data.env_id, config.dynamics(), False, seed, torch.device("cpu"))
+        config = make_config(ComboConfig, "standard", [f"dynamics.precision={precision}"])
+        model, report = cached_dynamics(everything, data.env_id, config.dynamics, False, seed, torch.device("cpu"))
         error = rollout_error(model, everything, data.env_id, starts=config.model_error_starts, seed=seed)
         print(
             json.dumps(

@@ -180,9 +180,10 @@ def run_experiment(
         for discount in discounts:
             truth = measure_truth(task, data, actor, start_index, discount, scale, seed)
             for loss in generator_losses:
-                config = IdleConfig(discount=discount, generator_loss=loss, **(idle_overrides or {}))
+                config = IdleConfig(generator_loss=loss, **(idle_overrides or {}))
                 setting = {"policy": policy["name"], "policy_return": policy["return"], "discount": discount}
-                run = IdleRun(real, actor, config, torch.as_tensor(data.obs[start_index]), pool, scale, seed)
+                starts_t = torch.as_tensor(data.obs[start_index])
+                run = IdleRun(real, actor, discount, config, starts_t, pool, scale, seed)
                 rows += [
                     {**setting, "generator_loss": loss, **point, **truth_columns(truth)}
                     for point in run.train(
@@ -212,10 +213,10 @@ def truth_columns(truth: Truth) -> dict:
 class IdleRun:
     """One Idle learner trained on ``D`` for one policy, measured against the truth every ``eval_every`` updates."""
 
-    def __init__(self, real, actor, config: IdleConfig, starts: torch.Tensor, pool, scale: np.ndarray, seed: int):
+    def __init__(self, real, actor, discount: float, config: IdleConfig, starts, pool, scale: np.ndarray, seed: int):
         torch.manual_seed(seed)
         self.generator = torch.Generator().manual_seed(seed)
-        self.idle = make_idle(real, config)
+        self.idle = make_idle(real, discount, config)
         self.real, self.actor, self.config = real, actor, config
         self.starts, self.pool, self.scale = starts, pool, scale
 
@@ -325,8 +326,8 @@ def _cmd(args) -> None:
     if any(not 0 <= d < 1 for d in args.discount):
         raise UserError(f"--discount takes values in [0, 1), got {' '.join(map(str, args.discount))}")
     overrides = parse_overrides(IdleConfig, args.overrides)
-    if {"discount", "generator_loss"} & set(overrides):
-        raise UserError("idle-mmd sets discount and generator_loss with --discount and --generator-loss, not --set")
+    if "generator_loss" in overrides:
+        raise UserError("idle-mmd sets generator_loss with --generator-loss, not --set")
     check_config(IdleConfig(**overrides))
     set_threads(args)
     policies = idle_policies(dataset_env(get_task(args.task).expert_dataset))
