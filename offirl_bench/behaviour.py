@@ -220,7 +220,6 @@ def pick_policies(env: str, env_id: str, workdir: Path, datasets_dir: Path, seed
         shutil.copyfile(workdir / "actors" / row["actor"], target / f"{kind}.pt")
     shutil.copyfile(workdir / "curve.csv", target / "curve.csv")
     plot_curve(rows, expert, medium, env_id, target / "curve.png")
-    _copy_idle_policies(rows, expert, workdir, target / "idle")
     recipe = {
         "env": env,
         "env_id": env_id,
@@ -233,23 +232,6 @@ def pick_policies(env: str, env_id: str, workdir: Path, datasets_dir: Path, seed
     (datasets_dir / "recipes").mkdir(exist_ok=True)
     write_file_atomically(datasets_dir / "recipes" / f"{env}.json", json.dumps(recipe, indent=2) + "\n")
     return {"expert": expert, "medium": medium}
-
-
-IDLE_POLICY_FRACTIONS = (0.2, 0.5, 1.0)
-
-
-def _copy_idle_policies(rows: list[dict], expert: dict, workdir: Path, target: Path) -> None:
-    """Snapshots with returns closest to 20%, 50% and 100% of the expert's, for the Idle experiment."""
-    import shutil
-
-    target.mkdir(parents=True, exist_ok=True)
-    listed = []
-    for fraction in IDLE_POLICY_FRACTIONS:
-        row = min(rows, key=lambda r: abs(r["eval_return"] - fraction * expert["eval_return"]))
-        name = f"step-{row['step']:07d}"
-        shutil.copyfile(workdir / "actors" / row["actor"], target / f"{name}.pt")
-        listed.append({"name": name, "file": f"{name}.pt", "return": row["eval_return"]})
-    write_file_atomically(target / "policies.json", json.dumps(listed, indent=2) + "\n")
 
 
 def plot_curve(rows: list[dict], expert: dict, medium: dict, env_id: str, path: Path) -> None:

@@ -19,6 +19,7 @@ print(round(read_curve(POLICY_WORKDIR / '$env' / 'curve.csv')[-1]['eval_return']
       exit 1
     fi
     .venv/bin/offirl-bench datasets pick-policies --env "$env"
+    .venv/bin/offirl-bench idle-mmd --task "$env-mixed" --pick-from "$HOME/.cache/offirl-bench/policies/$env"
   fi
   echo "== $(date -u +%H:%M:%S) datasets of $env"
   .venv/bin/offirl-bench datasets build --env "$env"

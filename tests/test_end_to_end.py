@@ -34,6 +34,7 @@ def test_train_pick_build_evaluate(empty_store, capsys):
     assert main(["datasets", "pick-policies", "--env", "hopper", "--workdir", str(workdir)]) == 0
     datasets_dir = empty_store / "datasets"
     assert (datasets_dir / "policies" / "hopper" / "curve.png").exists()
+    assert main(["idle-mmd", "--task", "hopper-mixed", "--pick-from", str(workdir)]) == 0
     assert len(json.loads((datasets_dir / "policies" / "hopper" / "idle" / "policies.json").read_text())) == 3
     recipe = json.loads((datasets_dir / "recipes" / "hopper.json").read_text())
     recipe["datasets"]["expert"]["episodes"] = 12

@@ -41,7 +41,7 @@ from offirl_bench.dataset_builder import suite_datasets_dir
 from offirl_bench.errors import UserError
 from offirl_bench.nn import load_actor
 from offirl_bench.options import add_overrides_option, add_threads_option, folder, set_threads
-from offirl_bench.results import save_figure_atomically, write_file_atomically
+from offirl_bench.results import POLICY_WORKDIR, save_figure_atomically, write_file_atomically
 from offirl_bench.tasks import dataset_env, get_task
 from offirl_bench.threads import ProgressBar
 
@@ -290,6 +290,32 @@ def read_rows(path: Path) -> list[dict]:
     return [{k: (v if k in text else float(v)) for k, v in row.items()} for row in rows]
 
 
+IDLE_POLICY_FRACTIONS = (0.2, 0.5, 1.0)
+"""The experiment's policies: the snapshots of a SAC run whose returns are closest to these shares of its last."""
+
+
+def pick_idle_policies(env: str, workdir: Path, datasets_dir: Path | None = None) -> list[dict]:
+    """Copy the snapshots of a ``datasets train-policy`` run (see :data:`IDLE_POLICY_FRACTIONS`) to
+    ``datasets/policies/<env>/idle/`` and list them in its ``policies.json``."""
+    import shutil
+
+    from offirl_bench.behaviour import read_curve
+
+    if not (workdir / "curve.csv").exists():
+        raise UserError(f"{workdir} holds no training run (no curve.csv); run datasets train-policy first")
+    rows = read_curve(workdir / "curve.csv")
+    target = (datasets_dir or suite_datasets_dir()) / "policies" / env / "idle"
+    target.mkdir(parents=True, exist_ok=True)
+    listed = []
+    for fraction in IDLE_POLICY_FRACTIONS:
+        row = min(rows, key=lambda r: abs(r["eval_return"] - fraction * rows[-1]["eval_return"]))
+        name = f"step-{row['step']:07d}"
+        shutil.copyfile(workdir / "actors" / row["actor"], target / f"{name}.pt")
+        listed.append({"name": name, "file": f"{name}.pt", "return": row["eval_return"]})
+    write_file_atomically(target / "policies.json", json.dumps(listed, indent=2) + "\n")
+    return listed
+
+
 def idle_policies(env: str) -> list[dict]:
     """The behaviour policies of the experiment: ``datasets/policies/<env>/idle/policies.json``."""
     index = suite_datasets_dir() / "policies" / env / "idle" / "policies.json"
@@ -313,14 +339,25 @@ def register(commands) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=folder, default=Path("leaderboard") / "idle-mmd")
     p.add_argument("--redraw", action="store_true", help="only draw the figure again from the CSV in --out")
+    p.add_argument(
+        "--pick-from",
+        type=Path,
+        metavar="WORKDIR",
+        help="only pick the experiment's policies from a train-policy run (e.g. "
+        f"{POLICY_WORKDIR}/<env>) into the suite's datasets/policies/<env>/idle/",
+    )
     add_overrides_option(p, "IdleConfig fields for every learner, e.g. --set lr=3e-4 batch_size=512")
     add_threads_option(p)
     p.set_defaults(func=_cmd)
 
 
 def _cmd(args) -> None:
+    env = dataset_env(get_task(args.task).expert_dataset)
     if args.redraw:
         return _redraw(args.out / f"{get_task(args.task).id}.csv", args.task)
+    if args.pick_from is not None:
+        picked = pick_idle_policies(env, args.pick_from)
+        return print(f"{env}: " + ", ".join(f"{p['name']} (return {p['return']:.0f})" for p in picked))
     if args.updates < 1 or args.eval_every < 1 or args.starts < 2 or args.seed < 0:
         raise UserError("idle-mmd needs --updates and --eval-every >= 1, --starts >= 2 and --seed >= 0")
     if any(not 0 <= d < 1 for d in args.discount):
@@ -330,7 +367,7 @@ def _cmd(args) -> None:
         raise UserError("idle-mmd sets generator_loss with --generator-loss, not --set")
     check_config(IdleConfig(**overrides))
     set_threads(args)
-    policies = idle_policies(dataset_env(get_task(args.task).expert_dataset))
+    policies = idle_policies(env)
     path = run_experiment(
         args.task,
         policies,
