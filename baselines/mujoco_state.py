@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from offirl_bench.envs import make_env
 from offirl_bench.tasks import env_family
 
 DROPPED_POSITIONS = {"Hopper": 1, "HalfCheetah": 1, "Ant": 2}
@@ -31,9 +32,8 @@ def real_rollouts(env_id: str, starts: np.ndarray, actions: np.ndarray) -> np.nd
 
     A rollout that terminates keeps its last observation for the remaining steps.
     """
-    import gymnasium as gym
 
-    env = gym.make(env_id)
+    env = make_env(env_id)
     env.reset(seed=0)
     out = np.zeros((len(starts), actions.shape[1], starts.shape[1]))
     for i, start in enumerate(starts):

@@ -17,11 +17,11 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 from offirl_bench.buffer import RingBuffer
+from offirl_bench.envs import make_env
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import save_actor
@@ -67,7 +67,7 @@ def train_policy(
     state_path = workdir / "state.pt"
     if not resume and state_path.exists():
         raise UserError(f"{workdir} already holds a training run; pass --resume to continue it")
-    env = gym.make(env_id)
+    env = make_env(env_id)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     torch.manual_seed(config.seed)
     sac = SAC(

@@ -20,12 +20,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from offirl_bench.envs import EnvBatch
+from offirl_bench.envs import EnvBatch, make_env
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
 from offirl_bench.nn import load_actor
@@ -76,7 +75,7 @@ def policy_act_fn(
 ) -> Callable[[np.ndarray], np.ndarray]:
     """A batched action function for a recipe's policy (``random`` or an actor checkpoint)."""
     if policy == "random":
-        space = gym.make(env_id).action_space
+        space = make_env(env_id).action_space
         rng = np.random.default_rng(seed)
         return lambda obs: rng.uniform(space.low, space.high, size=(len(obs), *space.shape)).astype(np.float32)
     path = datasets_dir / policy

@@ -9,15 +9,41 @@ with autoreset disabled.
 
 from __future__ import annotations
 
+import sys
+
 import gymnasium as gym
 import numpy as np
+
+KNOWN_MUJOCO_NOTICES = ("compiler attribute 'settotalmass' is deprecated",)
+"""MuJoCo warnings about Gymnasium's own model files, which a user can do nothing about (``HalfCheetah-v5``'s
+``settotalmass``, deprecated in MuJoCo 4, is printed at every environment made): they are dropped. Every other
+MuJoCo warning is printed as MuJoCo prints it."""
+
+
+def make_env(env_id: str, **kwargs) -> gym.Env:
+    """``gymnasium.make``, with MuJoCo's warnings about Gymnasium's model files left out (see
+    :data:`KNOWN_MUJOCO_NOTICES`). Every environment of the suite is made here."""
+    _filter_mujoco_warnings()
+    return gym.make(env_id, **kwargs)
+
+
+def _filter_mujoco_warnings() -> None:
+    import mujoco
+
+    if hasattr(mujoco, "set_mju_user_warning") and mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_print_mujoco_warning)
+
+
+def _print_mujoco_warning(message: str) -> None:
+    if not message.startswith(KNOWN_MUJOCO_NOTICES):
+        print(f"WARNING: {message}", file=sys.stderr)
 
 
 class EnvBatch:
     """``num_envs`` copies of one environment; observations, rewards and flags come back stacked."""
 
     def __init__(self, env_id: str, num_envs: int, env_kwargs: dict | None = None):
-        self.envs = [gym.make(env_id, **(env_kwargs or {})) for _ in range(num_envs)]
+        self.envs = [make_env(env_id, **(env_kwargs or {})) for _ in range(num_envs)]
 
     def __enter__(self) -> EnvBatch:
         return self

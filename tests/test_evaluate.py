@@ -76,3 +76,12 @@ def test_cost_saturation_is_the_share_of_visited_pairs_above_the_threshold():
     assert len(costs) == sum(lengths)
     assert result["cost_saturation"] == pytest.approx(np.mean(costs > 1.25))
     assert result["mean_cost"] == pytest.approx(np.mean(np.where(costs > 1.25, 1.0, 0.5)))
+
+
+def test_mujoco_notices_about_gymnasiums_models_are_left_out_and_others_kept(capfd):
+    from offirl_bench.envs import _print_mujoco_warning, make_env
+
+    make_env("HalfCheetah-v5").reset(seed=0)
+    assert "settotalmass" not in capfd.readouterr().err
+    _print_mujoco_warning("Nan, Inf or huge value in QACC at DOF 0")
+    assert "QACC" in capfd.readouterr().err

@@ -29,7 +29,6 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 
@@ -38,6 +37,7 @@ from baselines.mujoco_state import set_state_from_obs
 from offirl_bench.config import check_config, parse_overrides
 from offirl_bench.data import load_offline_data
 from offirl_bench.dataset_builder import suite_datasets_dir
+from offirl_bench.envs import make_env
 from offirl_bench.errors import UserError
 from offirl_bench.nn import load_actor
 from offirl_bench.options import add_overrides_option, add_threads_option, folder, set_threads
@@ -80,7 +80,7 @@ def real_future_pairs(env_id: str, actor, starts: np.ndarray, discount: float, s
     """One on-policy future pair ``concat(s_t, a_t)`` per start state, ``t ~ Geometric(1 - g)``."""
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
-    env = gym.make(env_id)
+    env = make_env(env_id)
     pairs = []
     for i, start in enumerate(starts):
         env.reset(seed=seed * 100_003 + i)
