@@ -478,7 +478,8 @@ def _curves_section(rows: dict, figures: Path) -> list[str]:
         "## Learning curves",
         "",
         "The suite evaluates each run's current policy every `eval_every` learner updates under the task's "
-        "protocol; lines are the mean over seeds with a 95% t-interval.",
+        "protocol; lines are the mean over seeds with a 95% t-interval (the axis follows the means and shows at "
+        "least 0 to 100, so a wide band over few seeds runs off it).",
         "",
     ]
     for task in tasks:
@@ -524,10 +525,15 @@ def plot_curves(curves: dict[str, list[dict]], task: str, path: Path) -> None:
     """Normalised score against learner updates, one line (mean) and band (95% interval) per row."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
+    means = []
     for k, (label, runs) in enumerate(curves.items()):
         updates, mean, low, high = curve_band(runs)
         ax.plot(updates, mean, color=f"C{k}", label=f"{label} (n={len(runs)})")
         ax.fill_between(updates, low, high, color=f"C{k}", alpha=0.2)
+        means.append(mean)
+    # the means set the axis (at least 0 to 100): a t-band over two seeds can be ten times wider than the scores
+    every = np.concatenate(means)
+    ax.set_ylim(min(-5.0, every.min() - 5), max(105.0, every.max() + 5))
     ax.set(xlabel="learner updates", ylabel="normalised score", title=task)
     ax.legend(fontsize=8)
     fig.tight_layout()
