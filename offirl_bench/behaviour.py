@@ -190,6 +190,13 @@ def _load_state(path: Path, sac, buffer, generator) -> dict:
         raise UserError(f"training checkpoint {path} is not one this version can resume: {exc}") from exc
 
 
+def run_curve(workdir: Path) -> list[dict]:
+    """The curve of the ``datasets train-policy`` run in ``workdir``; a folder without one is a one-line error."""
+    if not (workdir / "curve.csv").exists():
+        raise UserError(f"{workdir} holds no training run (no curve.csv); run datasets train-policy first")
+    return read_curve(workdir / "curve.csv")
+
+
 def read_curve(path: Path) -> list[dict]:
     """The rows of a training curve, numbers parsed (a step logged twice, by a resumed run, counts once)."""
     with path.open() as f:
@@ -207,9 +214,7 @@ def pick_policies(env: str, env_id: str, workdir: Path, datasets_dir: Path, seed
     and write the recipe ``datasets/recipes/<env>.json``."""
     import shutil
 
-    if not (workdir / "curve.csv").exists():
-        raise UserError(f"{workdir} holds no training run (no curve.csv); run datasets train-policy first")
-    rows = read_curve(workdir / "curve.csv")
+    rows = run_curve(workdir)
     if len(rows) < 2:
         raise UserError(f"{workdir / 'curve.csv'} has fewer than two evaluations; train longer first")
     expert = rows[-1]

@@ -299,11 +299,9 @@ def pick_idle_policies(env: str, workdir: Path, datasets_dir: Path | None = None
     ``datasets/policies/<env>/idle/`` and list them in its ``policies.json``."""
     import shutil
 
-    from offirl_bench.behaviour import read_curve
+    from offirl_bench.behaviour import run_curve
 
-    if not (workdir / "curve.csv").exists():
-        raise UserError(f"{workdir} holds no training run (no curve.csv); run datasets train-policy first")
-    rows = read_curve(workdir / "curve.csv")
+    rows = run_curve(workdir)
     target = (datasets_dir or suite_datasets_dir()) / "policies" / env / "idle"
     target.mkdir(parents=True, exist_ok=True)
     listed = []
