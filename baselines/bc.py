@@ -7,7 +7,7 @@ from typing import ClassVar
 
 import torch
 
-from baselines.common import TorchAgent, actor_for, sample_rows, to_tensors
+from baselines.common import TorchAgent, actor_for, data_dims, sample_rows, to_tensors
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
@@ -53,10 +53,9 @@ class BC(TorchAgent):
 
     Config = BCConfig
 
-    def build(self, dims: dict) -> None:
-        """The actor, sized from the data."""
-        self.dims = dims
-        self.actor = actor_for(dims, self.config.hidden, self.config.layers, self.device)
+    def build(self, dims: dict, generator: torch.Generator) -> None:
+        """The actor, sized from the data, and its optimiser."""
+        self.actor = actor_for(dims, self.config.hidden, self.config.layers, generator)
         self.optimiser = fused_adam(self.actor.parameters(), self.config.lr)
 
     def modules(self) -> dict:
@@ -65,42 +64,41 @@ class BC(TorchAgent):
 
     def fit(self, data: OfflineData, *, logger: Logger) -> None:
         """Mean-squared error between the deterministic action and the expert's, on ``D_E``."""
-        generator = self.setup(data)
+        self.dims, self.generator, self.updates = data_dims(data), self.make_generator(), 0
+        self.build(self.dims, self.generator)
         expert = to_tensors(data.expert, self.device, keys=("obs", "action"))
-        start = self._resume(logger, generator)
-        bar = logger.progress(self.config.updates, "BC", initial=start)
-        for update in range(start + 1, self.config.updates + 1):
-            batch = sample_rows(expert, self.config.batch_size, generator)
-            loss = (self.actor.deterministic(batch["obs"]) - batch["action"]).pow(2).mean()
+        self.resume(logger)
+        bar = logger.progress(self.config.updates, "BC", initial=self.updates)
+        while self.updates < self.config.updates:
+            batch = sample_rows(expert, self.config.batch_size, self.generator)
+            bc_loss = (self.actor.deterministic(batch["obs"]) - batch["action"]).pow(2).mean()
             self.optimiser.zero_grad(set_to_none=True)
-            loss.backward()
+            bc_loss.backward()
             self.optimiser.step()
-            if update % self.config.log_every == 0:
-                logger.log(update, {"bc_loss": loss.item()})
-            if update % self.config.checkpoint_every == 0:
-                logger.save_checkpoint(self._state(update, generator))
+            self.updates += 1
+            if self.updates % self.config.log_every == 0:
+                logger.log(self.updates, {"bc_loss": bc_loss.item()})
+            if self.updates % self.config.checkpoint_every == 0:
+                logger.save_checkpoint(self.state_dict())
             bar.update(1)
         bar.close()
 
     def run_extras(self) -> dict:
         """The update count."""
-        return {"updates": self.config.updates}
+        return {"updates": self.updates}
 
-    def _state(self, update: int, generator: torch.Generator) -> dict:
+    def state_dict(self) -> dict:
+        """What resumes training: the actor, its optimiser, the generator and the update count."""
         return {
-            "update": update,
             "actor": self.actor.state_dict(),
             "optimiser": self.optimiser.state_dict(),
-            "generator": generator.get_state(),
-            "torch_rng": torch.get_rng_state(),
+            "generator": self.generator.get_state(),
+            "updates": self.updates,
         }
 
-    def _resume(self, logger: Logger, generator: torch.Generator) -> int:
-        state = logger.load_checkpoint()
-        if state is None:
-            return 0
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         self.actor.load_state_dict(state["actor"])
         self.optimiser.load_state_dict(state["optimiser"])
-        generator.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
-        return state["update"]
+        self.generator.set_state(state["generator"])
+        self.updates = state["updates"]

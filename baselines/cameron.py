@@ -18,13 +18,12 @@ from torch.nn import functional as F
 
 from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
-from baselines.cost import LearnedCostAgent, LearnedCostConfig
+from baselines.cost import CostNetwork, LearnedCost, LearnedCostAgent, LearnedCostConfig
 from baselines.idle import IdleConfig, idle_batch, make_idle
 from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
-from offirl_bench.nn import fused_adam
 
 SOURCES = ("f_A", "f_B", "f_D")
 
@@ -33,8 +32,7 @@ SOURCES = ("f_A", "f_B", "f_D")
 class CameronConfig(LearnedCostConfig):
     """CAMERON: the COMBO learner, two Idle learners and the adversarial cost.
 
-    ``updates`` (the learner's total) is spread evenly over ``iterations``;
-    ``cost_updates`` and ``cost_batch_size`` are per iteration.
+    ``updates`` (the learner's total) is spread evenly over ``iterations``.
     """
 
     iterations: int = 40
@@ -43,6 +41,8 @@ class CameronConfig(LearnedCostConfig):
     """Discount of the second Idle learner (the first uses ``gamma``)."""
     idle_updates: int = 1_000
     """Idle updates per discount per iteration."""
+    cost_updates_per_iteration: int = 25
+    """Cost (discriminator) updates per iteration (paper: 25)."""
     idle: IdleConfig = field(default_factory=IdleConfig)
     """Both Idle learners (``idle.lr``, ``idle.generator_loss``, ...; their discounts are ``gamma`` and ``eta``)."""
     resample_pool: int = 4_096
@@ -71,26 +71,24 @@ class CameronConfig(LearnedCostConfig):
             "resample_pool": 64,
             "resampled_rollouts": 8,
             "cost_samples": 64,
-            "cost_updates": 3,
+            "cost_updates_per_iteration": 3,
             "cost_batch_size": 32,
             "cost_hidden": 8,
-            "rollout_every": 0,
+            "learner.rollout_every": 0,
         },
         "standard": {
             **ComboConfig.BUDGETS["standard"],
-            "cost_updates": 25,
-            "rollout_batch": 128,
-            "rollout_every": 0,
-            "rollout_retain": 20,
+            "learner.rollout_batch": 128,
+            "learner.rollout_every": 0,
+            "learner.rollout_retain": 20,
         },
         "paper": {
             **ComboConfig.BUDGETS["paper"],
             "iterations": 1500,
             "updates": 750_000,
-            "cost_updates": 25,
-            "rollout_batch": 128,
-            "rollout_every": 0,
-            "rollout_retain": 20,
+            "learner.rollout_batch": 128,
+            "learner.rollout_every": 0,
+            "learner.rollout_retain": 20,
         },
     }
     ABLATIONS: ClassVar[dict] = {"the future-state sources (paper Section 6.3)": SOURCES}
@@ -105,7 +103,7 @@ class CameronConfig(LearnedCostConfig):
             ),
             AT_LEAST_ONE,
         ),
-        "idle_updates": NON_NEGATIVE,
+        **dict.fromkeys(("idle_updates", "cost_updates_per_iteration"), NON_NEGATIVE),
         "eta": DISCOUNT,
         "f_A": NON_NEGATIVE,
         "f_B": NON_NEGATIVE,
@@ -113,80 +111,78 @@ class CameronConfig(LearnedCostConfig):
     }
 
 
+def adversarial_cost_loss(net: CostNetwork, expert: dict, policy: dict) -> torch.Tensor:
+    """``-mean_Dcost log c - mean_DE log(1 - c)``: policy-like pairs costly, expert pairs cheap."""
+    z_policy = net.logits(policy["obs"], policy["action"])
+    z_expert = net.logits(expert["obs"], expert["action"])
+    return F.softplus(-z_policy).mean() + F.softplus(z_expert).mean()
+
+
 class CAMERON(LearnedCostAgent):
     """CAMERON: offline IRL with Idle-estimated future states and an adversarial cost (the paper's agent)."""
 
     Config = CameronConfig
 
-    def prepare_reward(self, data: OfflineData, logger: Logger, checkpoint: dict | None) -> None:
-        """Build the two Idle learners, the cost optimiser and the cost replay buffer (restored when resuming)."""
-        real = self.learner.real
+    def fit(self, data: OfflineData, *, logger: Logger) -> None:
+        """Algorithm 2 (``docs/ALGORITHMS.md``, "CAMERON"): the dynamics ensemble and the learner, two Idle
+        learners (``gamma``, ``eta``), the cost and its replay buffer; then, each iteration, the appendix's steps
+        1 to 6."""
+        self.generator = self.start_learner(data, logger, with_reward=False)
+        self.learned_cost = LearnedCost(self.dims, self.config, self.generator)
         self.idle = {
-            name: make_idle(real, discount, self.config.idle)
-            for name, discount in (("gamma", self.config.gamma), ("eta", self.config.eta))
+            name: make_idle(self.learner.real, discount, self.config.idle, self.generator)
+            for name, discount in (("gamma", self.config.learner.gamma), ("eta", self.config.eta))
         }
-        self.cost_opt = fused_adam(self.cost_net.parameters(), self.config.cost_lr)
+        shapes = {"obs": (data.obs_dim,), "action": (data.act_dim,)}
+        self.cost_buffer = RingBuffer(self.config.cost_buffer_size, shapes, self.device)
         self.starts = torch.as_tensor(data.all().episode_starts, device=self.device)
         self.exploratory = to_tensors(data.exploratory, self.device, ("obs", "action"))
         self.expert = to_tensors(data.expert, self.device, ("obs", "action"))
-        shapes = {"obs": (data.obs_dim,), "action": (data.act_dim,)}
-        self.cost_buffer = RingBuffer(self.config.cost_buffer_size, shapes, self.device)
         self.iteration = 0
-        if checkpoint is not None:
-            with logger.restoring():
-                self._restore(checkpoint)
+        self.resume(logger)
+        per_iteration = max(1, self.config.updates // self.config.iterations)
+        bar = logger.progress(self.config.iterations, "CAMERON", initial=self.iteration)
+        while self.iteration < self.config.iterations:
+            metrics = self.idle_step()  # 1. Idle for gamma and eta, on the current policy
+            self.learner.rollout()  # 2. policy rollouts in the model, into the COMBO buffer
+            self.fill_cost_buffer(self.mu_idle(), self.mu_rollout())  # 3, 4. mu_Idle, mu_Rollout and mu_D
+            metrics["cost_loss"] = self.cost_step()  # 5. the cost (discriminator)
+            metrics.update(self.learner_step(per_iteration))  # 6. COMBO on the cost's reward
+            self.iteration += 1
+            logger.log(self.learner.updates, metrics)
+            logger.save_checkpoint(self.state_dict())
+            bar.update(1)
+        bar.close()
 
     def policy_sample(self, states: torch.Tensor) -> torch.Tensor:
         """Actions of the current policy (sampled), for Idle's targets."""
         with torch.no_grad():
-            return self.learner.sac.actor.sample(states)[0]
+            return self.learner.sac.actor.sample(states, self.generator)[0]
 
-    def train_policy(self, logger: Logger) -> None:
-        """The outer loop: paper appendix steps 1 to 6, once per iteration."""
-        per_iteration = max(1, self.config.updates // self.config.iterations)
-        bar = logger.progress(self.config.iterations, "CAMERON", initial=self.iteration)
-        while self.iteration < self.config.iterations:
-            metrics = self._idle_step()  # step 1
-            self.learner.rollout(self.learner.random_states(self.config.rollout_batch))  # step 2
-            self._fill_cost_buffer(self._mu_idle(), self._mu_rollout())  # steps 3 and 4
-            metrics["cost_loss"] = self._cost_step()  # step 5
-            for _ in range(per_iteration):  # step 6
-                learner_metrics = self.learner.update(self.reward)
-            self.iteration += 1
-            logger.log(
-                self.learner.updates,
-                {**{k: float(v) for k, v in metrics.items()}, **{k: v.item() for k, v in learner_metrics.items()}},
-            )
-            self.save_checkpoint(logger)
-            bar.update(1)
-        bar.close()
-
-    def _idle_step(self) -> dict:
+    def idle_step(self) -> dict[str, float]:
+        """``idle_updates`` Idle updates per discount; the last update's metrics."""
         metrics = {}
         for name, idle in self.idle.items():
             for _ in range(self.config.idle_updates):
-                out = idle.update(
-                    idle_batch(self.learner.real, self.config.idle.batch_size, self.learner.generator),
-                    self.policy_sample,
-                    self.learner.generator,
-                )
+                batch = idle_batch(self.learner.real, self.config.idle.batch_size, self.generator)
+                out = idle.update(batch, self.policy_sample, self.generator)
             metrics.update({f"idle_{name}_{k}": v.item() for k, v in out.items()})
         return metrics
 
     @torch.no_grad()
-    def _mu_idle(self) -> dict[str, torch.Tensor]:
+    def mu_idle(self) -> dict[str, torch.Tensor]:
         """``s0`` from episode starts, ``(s, a) ~ G_gamma(s0)``, ``(s+, a+) ~ G_eta(s)``."""
-        g = self.learner.generator
+        g = self.generator
         idx = torch.randint(len(self.starts), (self.config.cost_samples,), generator=g, device=self.device)
         s, _ = self.idle["gamma"].generate(self.starts[idx], g)
         s_plus, a_plus = self.idle["eta"].generate(s, g)
         return {"obs": s_plus, "action": a_plus}
 
     @torch.no_grad()
-    def _mu_rollout(self) -> dict[str, torch.Tensor]:
+    def mu_rollout(self) -> dict[str, torch.Tensor]:
         """Rollouts from ``D`` pairs resampled by ``E_gamma`` odds; pairs picked with a uniform rollout and a
         truncated geometric(``eta``) step index."""
-        g, real = self.learner.generator, self.learner.real
+        g, real = self.generator, self.learner.real
         pool = torch.randint(len(real["obs"]), (self.config.resample_pool,), generator=g, device=self.device)
         s0 = self.starts[torch.randint(len(self.starts), (len(pool),), generator=g, device=self.device)]
         a0 = self.policy_sample(s0) if self.config.idle.condition == "state_action" else None
@@ -194,53 +190,52 @@ class CAMERON(LearnedCostAgent):
         picked = torch.multinomial(
             torch.softmax(log_odds, 0), self.config.resampled_rollouts, replacement=True, generator=g
         )
-        rows = self.learner.simulate(real["obs"][pool[picked]], self.config.rollout_horizon)
+        rows = self.learner.simulate(real["obs"][pool[picked]], self.config.learner.rollout_horizon)
         weights = self.config.eta ** rows["t"]
         chosen = torch.multinomial(weights / weights.sum(), self.config.cost_samples, replacement=True, generator=g)
         return {"obs": rows["obs"][chosen], "action": rows["action"][chosen]}
 
-    def _fill_cost_buffer(self, idle_pairs: dict, rollout_pairs: dict) -> None:
+    def fill_cost_buffer(self, idle_pairs: dict, rollout_pairs: dict) -> None:
         """Add ``cost_samples`` policy-like pairs mixed by ``f_A, f_B, f_D``; the oldest leave once full."""
         shares = torch.tensor([getattr(self.config, f) for f in SOURCES], dtype=torch.float64)
         counts = torch.round(shares / shares.sum() * self.config.cost_samples).long().tolist()
-        g = self.learner.generator
-        sources = (idle_pairs, rollout_pairs, self.exploratory)
-        for count, source in zip(counts, sources):
+        for count, source in zip(counts, (idle_pairs, rollout_pairs, self.exploratory)):
             if count:
-                self.cost_buffer.add(sample_rows(source, count, g))
+                self.cost_buffer.add(sample_rows(source, count, self.generator))
 
-    def _cost_step(self) -> float:
-        """``cost_updates`` updates of ``-mean_Dcost log c - mean_DE log(1 - c)``."""
-        g = self.learner.generator
-        for _ in range(self.config.cost_updates):
-            policy = self.cost_buffer.sample(self.config.cost_batch_size, g)
-            expert = sample_rows(self.expert, self.config.cost_batch_size, g)
-            with self.learner.sac.autocast():
-                z_policy = self.cost_net.logits(policy["obs"], policy["action"])
-                z_expert = self.cost_net.logits(expert["obs"], expert["action"])
-            loss = F.softplus(-z_policy).mean() + F.softplus(z_expert).mean()
-            self.cost_opt.zero_grad(set_to_none=True)
-            loss.backward()
-            self.cost_opt.step()
+    def cost_step(self) -> float:
+        """``cost_updates_per_iteration`` updates of the adversarial cost loss; the last loss."""
+        loss = torch.tensor(float("nan"))
+        for _ in range(self.config.cost_updates_per_iteration):
+            expert = sample_rows(self.expert, self.config.cost_batch_size, self.generator)
+            policy = self.cost_buffer.sample(self.config.cost_batch_size, self.generator)
+            loss = self.learned_cost.update(adversarial_cost_loss, expert, policy)
         return loss.item()
 
-    def checkpoint_extras(self) -> dict:
-        """Idle learners, cost network and optimiser, cost buffer and the iteration count."""
+    def learner_step(self, updates: int) -> dict[str, float]:
+        """``updates`` COMBO updates on the cost's reward; the last update's metrics."""
+        for _ in range(updates):
+            metrics = self.learner.update(self.learned_cost.reward)
+        return {k: v.item() for k, v in metrics.items()}
+
+    def state_dict(self) -> dict:
+        """What resumes the run: the learner, the cost piece, both Idle learners, the cost buffer, the iteration."""
         return {
-            "cost": self.cost_net.state_dict(),
-            "cost_opt": self.cost_opt.state_dict(),
-            "idle": {n: i.state_dict() for n, i in self.idle.items()},
+            "learner": self.learner.state_dict(),
+            "cost": self.learned_cost.state_dict(),
+            "idle": {name: idle.state_dict() for name, idle in self.idle.items()},
             "cost_buffer": self.cost_buffer.state_dict(),
             "iteration": self.iteration,
         }
 
-    def _restore(self, checkpoint: dict) -> None:
-        self.cost_net.load_state_dict(checkpoint["cost"])
-        self.cost_opt.load_state_dict(checkpoint["cost_opt"])
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.learner.load_state_dict(state["learner"])
+        self.learned_cost.load_state_dict(state["cost"])
         for name, idle in self.idle.items():
-            idle.load_state_dict(checkpoint["idle"][name])
-        self.cost_buffer.load_state_dict(checkpoint["cost_buffer"])
-        self.iteration = checkpoint["iteration"]
+            idle.load_state_dict(state["idle"][name])
+        self.cost_buffer.load_state_dict(state["cost_buffer"])
+        self.iteration = state["iteration"]
 
     def run_extras(self) -> dict:
         """The learner's extras plus the iteration count."""

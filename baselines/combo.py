@@ -13,11 +13,11 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import torch
 
-from baselines.common import TorchAgent, actor_for, sample_rows
+from baselines.common import TorchAgent, actor_for, data_dims, sample_rows
 from baselines.dynamics import DynamicsConfig, Precision, cached_dynamics, rollout_error
 from baselines.termination import termination_fn
 from offirl_bench.buffer import RingBuffer
@@ -32,8 +32,8 @@ BETA_BY_ENV = {"Hopper": 5.0, "Ant": 5.0, "HalfCheetah": 1.0}
 
 
 @dataclass
-class ComboConfig:
-    """The COMBO learner and its dynamics ensemble (shared by COMBO, ORIL, TGR and CAMERON)."""
+class LearnerConfig:
+    """The COMBO learner: SAC on batches mixing real and model rows, with the conservative critic term."""
 
     hidden: int = 64
     """Units per hidden layer of the actor and critics (paper: 64)."""
@@ -41,6 +41,11 @@ class ComboConfig:
     """Hidden layers of the actor and critics (paper: 3)."""
     lr: float = 1e-4
     """Learning rate of actor, critics and temperature (paper: 1e-4; the short standard budget uses 3e-4)."""
+    actor_lr: float = -1.0
+    """Learning rate of the actor; negative: ``lr`` (OfflineRL-Kit's COMBO: 1e-4, critics at 3e-4)."""
+    actor_lr_decay: Literal["constant", "cosine"] = "constant"
+    """``cosine``: the actor's learning rate falls along a half cosine to 0 at the run's last update
+    (OfflineRL-Kit's COMBO); ``constant``: it stays (the paper)."""
     batch_size: int = 512
     """Transitions per critic batch (paper: 512)."""
     gamma: float = 0.99
@@ -64,6 +69,34 @@ class ComboConfig:
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
     """Rounds of rollouts kept in the model buffer."""
+    precision: Precision = "float32"
+    """``float32``, or ``bfloat16`` for the learner's actor and critics and the cost network (autocast; float32
+    weights, optimiser state and losses). Not a default: see ``offirl-bench bench``. The ensemble has its own,
+    ``dynamics.precision``, and CAMERON's Idle ``idle.precision``."""
+
+    BOUNDS: ClassVar[dict] = {
+        **dict.fromkeys(
+            ("hidden", "layers", "batch_size", "cql_samples", "rollout_horizon", "rollout_batch", "rollout_retain"),
+            AT_LEAST_ONE,
+        ),
+        "rollout_every": NON_NEGATIVE,
+        "lr": POSITIVE,
+        "actor_lr": Bound(-1),
+        "gamma": DISCOUNT,
+        "real_fraction": FRACTION,
+        "beta": Bound(-1),
+        "expert_fraction": Bound(-1, 1),
+    }
+
+
+@dataclass
+class ComboConfig:
+    """The COMBO learner, its dynamics ensemble and the run's length (shared by COMBO, ORIL, TGR and CAMERON)."""
+
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """The COMBO learner (``learner.lr``, ``learner.beta``, ...)."""
+    dynamics: DynamicsConfig = field(default_factory=lambda: DynamicsConfig(max_epochs=20))
+    """The dynamics ensemble and its training (``dynamics.members``, ``dynamics.lr``, ...)."""
     updates: int = 20_000
     """Learner updates in all (the same for COMBO, ORIL, TGR and CAMERON at each budget)."""
     log_every: int = 500
@@ -72,23 +105,17 @@ class ComboConfig:
     """Updates between resumable checkpoints."""
     eval_every: int = 2_000
     """Learner updates between learning-curve points (the suite's evaluator on the task's protocol; 0: none)."""
-    dynamics: DynamicsConfig = field(default_factory=lambda: DynamicsConfig(max_epochs=20))
-    """The dynamics ensemble and its training (``dynamics.members``, ``dynamics.lr``, ...)."""
     model_error_starts: int = 100
     """Start states of the 5-step model-error check against the real simulator (0 skips it)."""
-    precision: Precision = "float32"
-    """``float32``, or ``bfloat16`` for the learner's actor and critics and the cost network (autocast; float32
-    weights, optimiser state and losses). Not a default: see ``offirl-bench bench``. The ensemble has its own,
-    ``dynamics.precision``, and CAMERON's Idle ``idle.precision``."""
 
     BUDGETS: ClassVar[dict] = {
         "smoke": {
-            "hidden": 16,
-            "layers": 2,
-            "batch_size": 64,
-            "cql_samples": 2,
-            "rollout_batch": 32,
-            "rollout_every": 10,
+            "learner.hidden": 16,
+            "learner.layers": 2,
+            "learner.batch_size": 64,
+            "learner.cql_samples": 2,
+            "learner.rollout_batch": 32,
+            "learner.rollout_every": 10,
             "updates": 30,
             "log_every": 10,
             "checkpoint_every": 15,
@@ -101,36 +128,18 @@ class ComboConfig:
             "model_error_starts": 5,
             "eval_every": 0,
         },
-        "standard": {"lr": 3e-4},
+        "standard": {"learner.lr": 3e-4},
         "paper": {
             "updates": 750_000,
             "dynamics.max_epochs": 200,
-            "rollout_batch": 50_000,
-            "rollout_every": 1_000,
+            "learner.rollout_batch": 50_000,
+            "learner.rollout_every": 1_000,
             "eval_every": 25_000,
         },
     }
     BOUNDS: ClassVar[dict] = {
-        **dict.fromkeys(
-            (
-                "hidden",
-                "layers",
-                "batch_size",
-                "cql_samples",
-                "rollout_horizon",
-                "rollout_batch",
-                "rollout_retain",
-                "log_every",
-                "checkpoint_every",
-            ),
-            AT_LEAST_ONE,
-        ),
-        **dict.fromkeys(("updates", "rollout_every", "eval_every", "model_error_starts"), NON_NEGATIVE),
-        "lr": POSITIVE,
-        "gamma": DISCOUNT,
-        "real_fraction": FRACTION,
-        "beta": Bound(-1),
-        "expert_fraction": Bound(-1, 1),
+        **dict.fromkeys(("log_every", "checkpoint_every"), AT_LEAST_ONE),
+        **dict.fromkeys(("updates", "eval_every", "model_error_starts"), NON_NEGATIVE),
     }
 
 
@@ -139,7 +148,7 @@ class ComboLearner:
 
     def __init__(
         self,
-        config: ComboConfig,
+        config: LearnerConfig,
         real: Transitions,
         dynamics,
         env_id: str,
@@ -148,23 +157,25 @@ class ComboLearner:
         generator: torch.Generator,
         device: torch.device,
         expert_rows: int = 0,
+        total_updates: int = 0,
     ):
-        """``real`` is ``D`` with its first ``expert_rows`` rows the expert's (as :meth:`OfflineData.all` puts them)."""
+        """``real`` is ``D`` with its first ``expert_rows`` rows the expert's (as :meth:`OfflineData.all` puts them);
+        ``total_updates`` is the run's length, over which ``actor_lr_decay`` decays."""
         self.config, self.dynamics, self.generator, self.device = config, dynamics, generator, device
         self.expert_rows = expert_rows
         obs_dim, act_dim = real.obs.shape[1], real.action.shape[1]
         sac_config = SACConfig(
             hidden=config.hidden,
             layers=config.layers,
-            actor_lr=config.lr,
+            actor_lr=config.actor_lr if config.actor_lr > 0 else config.lr,
             critic_lr=config.lr,
             alpha_lr=config.lr,
             gamma=config.gamma,
             precision=config.precision,
         )
-        self.sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high)).to(
-            device
-        )
+        sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high))
+        self.sac = sac.to(device).reset_parameters(generator)
+        self.actor_schedule = actor_schedule(self.sac.actor_opt, config.actor_lr_decay, total_updates)
         self.real = {
             "obs": torch.as_tensor(real.obs, device=device),
             "action": torch.as_tensor(real.action, device=device),
@@ -196,7 +207,7 @@ class ComboLearner:
         obs, rows = starts, []
         rollout = torch.arange(len(starts), device=self.device)
         for t in range(horizon):
-            action, _ = self.sac.actor.sample(obs)
+            action, _ = self.sac.actor.sample(obs, self.generator)
             next_obs, reward = self.dynamics.step(obs, action, self.generator)
             done = self.terminated(next_obs)
             rows.append(
@@ -234,7 +245,9 @@ class ComboLearner:
         batch["reward"] = reward_fn(batch)
         self._n_real = n_real
         self.updates += 1
-        return self.sac.update(batch, critic_regulariser=self.conservative_term)
+        metrics = self.sac.update(batch, critic_regulariser=self.conservative_term, generator=self.generator)
+        self.actor_schedule.step()
+        return metrics
 
     def sample_real(self, n: int) -> dict[str, torch.Tensor]:
         """``n`` real rows: uniform over ``D``, or with ``expert_fraction`` of them from ``D_E``."""
@@ -259,8 +272,8 @@ class ComboLearner:
             uniform = self.action_low + self.action_range * torch.rand(
                 (m * samples, self.action_range.shape[0]), generator=self.generator, device=self.device
             )
-            pi_now, logp_now = sac.actor.sample(obs_rep)
-            pi_next, logp_next = sac.actor.sample(next_rep)
+            pi_now, logp_now = sac.actor.sample(obs_rep, self.generator)
+            pi_next, logp_next = sac.actor.sample(next_rep, self.generator)
         states = torch.cat([obs_rep, obs_rep, obs_rep])
         actions = torch.cat([uniform, pi_now, pi_next])
         # q_all: (critic 2, source 3: uniform / pi(s) / pi(s'), model state m, action sample)
@@ -282,6 +295,7 @@ class ComboLearner:
             "buffer": self.model_buffer.state_dict(),
             "generator": self.generator.get_state(),
             "updates": self.updates,
+            "actor_schedule": self.actor_schedule.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -290,38 +304,48 @@ class ComboLearner:
         self.model_buffer.load_state_dict(state["buffer"])
         self.generator.set_state(state["generator"])
         self.updates = state["updates"]
+        self.actor_schedule.load_state_dict(state["actor_schedule"])
+
+
+def actor_schedule(optimiser: torch.optim.Optimizer, decay: str, total_updates: int):
+    """The actor's learning-rate schedule, stepped once per update: constant, or a half cosine to 0 over
+    ``total_updates``."""
+    if decay == "constant":
+        return torch.optim.lr_scheduler.LambdaLR(optimiser, lambda _: 1.0)
+    if total_updates < 1:
+        raise ValueError("a cosine learning-rate decay needs the run's length (total_updates)")
+    return torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=total_updates)
 
 
 class ModelBasedAgent(TorchAgent):
-    """An agent trained by the COMBO learner on a shared dynamics ensemble; subclasses supply the reward.
+    """Base of the agents trained by the COMBO learner: the pieces their ``fit`` is written with, and no steps.
 
-    A subclass sets ``uses_true_reward`` and implements :meth:`prepare_reward`
-    (learn a cost, or nothing) and :meth:`reward`; :meth:`train_policy` runs the
-    learner and checkpoints, so a killed run resumes where it stopped.
+    :meth:`start_learner` makes the run's generator, the dynamics ensemble (cached) and the learner on it;
+    :meth:`train_learner` runs learner updates to ``config.updates`` on a reward function, logging and
+    checkpointing the agent's :meth:`state_dict`. Each agent's ``fit`` calls them in its algorithm's order.
     """
 
     Config = ComboConfig
-    dynamics_with_reward = False
 
-    def build(self, dims: dict) -> None:
-        """An actor of the learner's shape (``fit`` replaces it with the learner's own)."""
-        self.dims = dims
-        self.actor = actor_for(dims, self.config.hidden, self.config.layers, self.device)
+    def build(self, dims: dict, generator: torch.Generator) -> None:
+        """The actor of a saved agent."""
+        self.actor = actor_for(dims, self.config.learner.hidden, self.config.learner.layers, generator)
 
     def modules(self) -> dict:
         """The actor."""
         return {"actor": self.actor}
 
-    def fit(self, data: OfflineData, *, logger: Logger) -> None:
-        """Dynamics (cached), the reward, then the conservative learner."""
-        generator = self.setup(data)
+    def start_learner(self, data: OfflineData, logger: Logger, *, with_reward: bool) -> torch.Generator:
+        """The run's generator, the dynamics ensemble (with a reward head if ``with_reward``; cached) with its
+        quality report, and the COMBO learner on ``D``; returns the generator."""
+        self.dims, generator = data_dims(data), self.make_generator()
         everything = data.all()
         started = time.perf_counter()
         self.model, self.model_report = cached_dynamics(
             everything,
             data.env_id,
             self.config.dynamics,
-            self.dynamics_with_reward,
+            with_reward,
             self.seed,
             self.device,
             use_cache=logger.use_cache,
@@ -332,9 +356,8 @@ class ModelBasedAgent(TorchAgent):
                 self.model, everything, data.env_id, starts=self.config.model_error_starts, seed=self.seed
             )
         self.model_report["wall_s"] = time.perf_counter() - started
-        torch.manual_seed(self.seed + 1)  # the same learner whether the ensemble was trained or cached
         self.learner = ComboLearner(
-            self.config,
+            self.config.learner,
             everything,
             self.model,
             data.env_id,
@@ -343,57 +366,50 @@ class ModelBasedAgent(TorchAgent):
             generator,
             self.device,
             expert_rows=len(data.expert),
+            total_updates=self.config.updates,
         )
         self.actor = self.learner.sac.actor
-        checkpoint = logger.load_checkpoint()
-        self.prepare_reward(data, logger, checkpoint)
-        if checkpoint is not None:
-            with logger.restoring():
-                self.learner.load_state_dict(checkpoint["learner"])
-                torch.set_rng_state(checkpoint["torch_rng"])
-        self.train_policy(logger)
+        return generator
 
-    def prepare_reward(self, data: OfflineData, logger: Logger, checkpoint: dict | None) -> None:
-        """Learn what :meth:`reward` needs (restored from ``checkpoint`` when resuming)."""
-
-    def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The learner's reward for a batch."""
-        raise NotImplementedError
-
-    def checkpoint_extras(self) -> dict:
-        """What a subclass adds to each checkpoint (its cost network, say)."""
-        return {}
-
-    def train_policy(self, logger: Logger) -> None:
-        """Run the learner to ``config.updates``, logging and checkpointing along the way."""
+    def train_learner(self, reward: RewardFn, logger: Logger) -> None:
+        """Learner updates on ``reward`` up to ``config.updates``, logging metrics and checkpointing."""
         bar = logger.progress(self.config.updates, type(self).__name__, initial=self.learner.updates)
         while self.learner.updates < self.config.updates:
-            metrics = self.learner.update(self.reward)
+            metrics = self.learner.update(reward)
             step = self.learner.updates
             if step % self.config.log_every == 0:
                 logger.log(step, {k: v.item() for k, v in metrics.items()})
             if step % self.config.checkpoint_every == 0:
-                self.save_checkpoint(logger)
+                logger.save_checkpoint(self.state_dict())
             bar.update(1)
         bar.close()
 
-    def save_checkpoint(self, logger: Logger) -> None:
-        """Write the learner's and the subclass's state."""
-        logger.save_checkpoint(
-            {"learner": self.learner.state_dict(), "torch_rng": torch.get_rng_state(), **self.checkpoint_extras()}
-        )
+    def state_dict(self) -> dict:
+        """What resumes the run: the learner (weights, optimisers, model buffer, generator, update count)."""
+        return {"learner": self.learner.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.learner.load_state_dict(state["learner"])
 
     def run_extras(self) -> dict:
         """Update counts and the dynamics ensemble's quality."""
         return {"updates": self.learner.updates, "dynamics": self.model_report, "beta": self.learner.beta}
 
 
+def true_reward(batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Dataset rewards on real rows, the model's reward head on model rows."""
+    return batch["true_reward"]
+
+
 class COMBO(ModelBasedAgent):
     """COMBO with the true reward: the upper bound (it sees rewards, unlike the IRL agents)."""
 
     uses_true_reward = True
-    dynamics_with_reward = True
 
-    def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Dataset rewards on real rows, the model's reward head on model rows."""
-        return batch["true_reward"]
+    def fit(self, data: OfflineData, *, logger: Logger) -> None:
+        """COMBO (``docs/ALGORITHMS.md``, "COMBO"): the dynamics ensemble with a reward head, then the
+        conservative learner on the true reward."""
+        self.start_learner(data, logger, with_reward=True)
+        self.resume(logger)
+        self.train_learner(true_reward, logger)

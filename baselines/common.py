@@ -1,4 +1,4 @@
-"""What the reference agents share: seeding, devices, batched acting, saving and loading."""
+"""What the reference agents share: the seeding rule, devices, batched acting, saving and loading."""
 
 from __future__ import annotations
 
@@ -9,17 +9,27 @@ import numpy as np
 import torch
 from torch import nn
 
+from offirl_bench.config import config_from_dict
 from offirl_bench.data import OfflineData
 from offirl_bench.errors import UserError
-from offirl_bench.nn import SquashedGaussianActor, resolve_device
+from offirl_bench.logger import Logger
+from offirl_bench.nn import SquashedGaussianActor, init_parameters, resolve_device
 from offirl_bench.results import save_torch_atomically
 
 
 class TorchAgent:
     """Base of the reference agents: a config, a seed, a device, and named torch modules.
 
-    A subclass defines ``Config``, builds its networks in :meth:`build` from the
-    data's dimensions, and lists what to save in :meth:`modules`.
+    A subclass defines ``Config``, builds the networks of a saved agent in
+    :meth:`build` from the data's dimensions, and lists what to save in
+    :meth:`modules`.
+
+    The seeding rule: the runner seeds the global RNGs once per run (for agents
+    that use them); a reference agent draws every random number of its run
+    (network weights, batches, actions, rollouts) from one ``torch.Generator``
+    made from its seed by :meth:`make_generator` and passed down. The dynamics
+    ensemble alone draws from a generator of its own, made from the same seed,
+    because a cached ensemble must be the one the run would have trained.
     """
 
     Config: type
@@ -31,8 +41,8 @@ class TorchAgent:
         self.device = resolve_device(device)
         self.dims: dict | None = None
 
-    def build(self, dims: dict) -> None:
-        """Create the networks for observations and actions of the given sizes."""
+    def build(self, dims: dict, generator: torch.Generator) -> None:
+        """Create the networks of a saved agent for observations and actions of the given sizes."""
         raise NotImplementedError
 
     def modules(self) -> dict[str, nn.Module]:
@@ -47,11 +57,18 @@ class TorchAgent:
         """The actor whose deterministic action :meth:`act` returns."""
         return self.modules()["actor"]
 
-    def setup(self, data: OfflineData) -> torch.Generator:
-        """Seed everything, build the networks for ``data``, and return the batch-sampling generator."""
-        torch.manual_seed(self.seed)
-        np.random.seed(self.seed)
-        self.build(data_dims(data))
+    def resume(self, logger: Logger) -> bool:
+        """Restore the subclass's ``load_state_dict`` from the run's checkpoint, if there is one; whether there was.
+        (Every resumable piece has ``state_dict``/``load_state_dict``; an agent's gathers its pieces'.)"""
+        checkpoint = logger.load_checkpoint()
+        if checkpoint is None:
+            return False
+        with logger.restoring():
+            self.load_state_dict(checkpoint)
+        return True
+
+    def make_generator(self) -> torch.Generator:
+        """The run's one generator, on the agent's device, seeded with the agent's seed."""
         return torch.Generator(device=self.device).manual_seed(self.seed)
 
     @torch.no_grad()
@@ -79,8 +96,9 @@ class TorchAgent:
         """Read an agent written by :meth:`save` (``weights_only``, so no code runs on load)."""
         try:
             blob = torch.load(path, map_location="cpu", weights_only=True)
-            agent = cls(cls.Config(**blob["config"]), seed=blob["seed"], device=device)
-            agent.build(blob["dims"])
+            agent = cls(config_from_dict(cls.Config, blob["config"]), seed=blob["seed"], device=device)
+            agent.dims = blob["dims"]
+            agent.build(blob["dims"], agent.make_generator())
             for name, module in agent.modules().items():
                 module.load_state_dict(blob["modules"][name])
         except Exception as exc:
@@ -88,10 +106,11 @@ class TorchAgent:
         return agent
 
 
-def actor_for(dims: dict, hidden: int, layers: int, device: torch.device) -> SquashedGaussianActor:
-    """A squashed-Gaussian actor for the data's sizes and action bounds, on ``device``."""
+def actor_for(dims: dict, hidden: int, layers: int, generator: torch.Generator) -> SquashedGaussianActor:
+    """A squashed-Gaussian actor for the data's sizes and action bounds, drawn from ``generator`` on its device."""
     low, high = torch.tensor(dims["action_low"]), torch.tensor(dims["action_high"])
-    return SquashedGaussianActor(dims["obs_dim"], dims["act_dim"], hidden, layers, low, high).to(device)
+    actor = SquashedGaussianActor(dims["obs_dim"], dims["act_dim"], hidden, layers, low, high)
+    return init_parameters(actor.to(generator.device), generator)
 
 
 def data_dims(data: OfflineData) -> dict:

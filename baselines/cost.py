@@ -1,10 +1,12 @@
-"""Learned costs: the cost network and the agents that hand a reward made from it to the COMBO learner.
+"""Learned costs: the cost network, its training step, and the base of the agents that hand a reward made from it to
+the COMBO learner.
 
 The reward forms and the absorbing state follow ``docs/ALGORITHMS.md`` ("From cost to reward")."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -18,7 +20,7 @@ from baselines.common import sample_rows, to_tensors
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
-from offirl_bench.nn import fused_adam, mlp
+from offirl_bench.nn import autocast, fused_adam, init_parameters, mlp
 
 
 class CostNetwork(nn.Module):
@@ -60,7 +62,7 @@ def absorbing_reward(absorbing_cost: float, form: RewardForm) -> float:
 
 @dataclass
 class LearnedCostConfig(ComboConfig):
-    """The COMBO learner plus a cost classifier learned once before it."""
+    """The COMBO learner plus a cost network whose cost becomes the learner's reward."""
 
     cost_hidden: int = 32
     """Units per hidden layer of the cost network."""
@@ -69,9 +71,7 @@ class LearnedCostConfig(ComboConfig):
     cost_lr: float = 1e-4
     """Learning rate of the cost network."""
     cost_batch_size: int = 512
-    """Expert and exploratory transitions per cost update (each)."""
-    cost_updates: int = 10_000
-    """Cost-network updates before the learner starts."""
+    """Expert and policy-like (or exploratory) transitions per cost update (each)."""
     absorbing_cost: float = 1.0
     """Cost per step of the absorbing state after a termination (DAC-style): with 0, the learner maximises plain
     ``-c`` and, since every cost is positive, learns to end episodes early (measured: CAMERON on hopper-mixed fell
@@ -83,79 +83,124 @@ class LearnedCostConfig(ComboConfig):
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(("cost_hidden", "cost_layers", "cost_batch_size"), AT_LEAST_ONE),
-        "cost_updates": NON_NEGATIVE,
         "cost_lr": POSITIVE,
         "absorbing_cost": NON_NEGATIVE,
     }
 
 
-class LearnedCostAgent(ModelBasedAgent):
-    """A model-based agent whose reward is ``-c(s, a)`` for a cost learned from the data, never from rewards."""
+@dataclass
+class CostFirstConfig(LearnedCostConfig):
+    """A learned-cost agent that learns its cost once, before the learner starts (ORIL, TGR)."""
 
-    uses_true_reward = False
+    cost_updates: int = 10_000
+    """Cost-network updates before the learner starts."""
 
-    def build(self, dims: dict) -> None:
-        """The actor and the cost network."""
-        super().build(dims)
-        self.cost_net = CostNetwork(
-            dims["obs_dim"], dims["act_dim"], self.config.cost_hidden, self.config.cost_layers
-        ).to(self.device)
+    BOUNDS: ClassVar[dict] = {"cost_updates": NON_NEGATIVE}
 
-    def modules(self) -> dict:
-        """The actor and the cost network."""
-        return {"actor": self.actor, "cost": self.cost_net}
+
+CostLoss = Callable[[CostNetwork, dict, dict], torch.Tensor]
+"""A classifier loss: ``loss(net, expert_batch, other_batch)``."""
+
+
+class LearnedCost:
+    """The cost piece: the cost network, its optimiser, and the learner's reward made from its cost."""
+
+    def __init__(self, dims: dict, config: LearnedCostConfig, generator: torch.Generator):
+        net = CostNetwork(dims["obs_dim"], dims["act_dim"], config.cost_hidden, config.cost_layers)
+        self.net = init_parameters(net.to(generator.device), generator)
+        self.optimiser = fused_adam(self.net.parameters(), config.cost_lr)
+        self.config, self.device = config, generator.device
+
+    def update(self, loss: CostLoss, expert: dict, other: dict) -> torch.Tensor:
+        """One optimiser step on ``loss(net, expert, other)`` (forward passes at the learner's precision)."""
+        with autocast(self.device, self.config.learner.precision):
+            value = loss(self.net, expert, other)
+        self.optimiser.zero_grad(set_to_none=True)
+        value.backward()
+        self.optimiser.step()
+        return value.detach()
+
+    def train(
+        self, loss: CostLoss, data: OfflineData, generator: torch.Generator, logger: Logger, updates: int, name: str
+    ) -> None:
+        """``updates`` steps of ``loss`` on uniform batches of ``D_E`` and of the exploratory data."""
+        keys = ("obs", "action", "timestep")
+        expert = to_tensors(data.expert, self.device, keys)
+        exploratory = to_tensors(data.exploratory, self.device, keys)
+        size = self.config.cost_batch_size
+        bar = logger.progress(updates, f"{name} cost")
+        for update in range(1, updates + 1):
+            value = self.update(loss, sample_rows(expert, size, generator), sample_rows(exploratory, size, generator))
+            if update % self.config.log_every == 0:
+                logger.log(update, {"cost_loss": value.item()}, section="cost")
+            bar.update(1)
+        bar.close()
 
     def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The cost's reward (``reward_form``), computed when the batch is drawn, plus the absorbing state's
         discounted reward on terminations."""
-        gamma = self.config.gamma
+        gamma, form = self.config.learner.gamma, self.config.reward_form
         with torch.no_grad():
-            absorbing = (
-                batch["done"]
-                * gamma
-                / (1 - gamma)
-                * absorbing_reward(self.config.absorbing_cost, self.config.reward_form)
-            )
-            z = self.cost_net.logits(batch["obs"], batch["action"])
-            return reward_from_logits(z, self.config.reward_form) + absorbing
+            absorbing = batch["done"] * gamma / (1 - gamma) * absorbing_reward(self.config.absorbing_cost, form)
+            return reward_from_logits(self.net.logits(batch["obs"], batch["action"]), form) + absorbing
+
+    def state_dict(self) -> dict:
+        """The network's weights and the optimiser's state."""
+        return {"net": self.net.state_dict(), "optimiser": self.optimiser.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.net.load_state_dict(state["net"])
+        self.optimiser.load_state_dict(state["optimiser"])
+
+
+class LearnedCostAgent(ModelBasedAgent):
+    """Base of the agents whose reward comes from a cost learned from the data, never from rewards."""
+
+    uses_true_reward = False
+
+    def build(self, dims: dict, generator: torch.Generator) -> None:
+        """The actor and the cost network of a saved agent."""
+        super().build(dims, generator)
+        self.learned_cost = LearnedCost(dims, self.config, generator)
+
+    def modules(self) -> dict:
+        """The actor and the cost network."""
+        return {"actor": self.actor, "cost": self.learned_cost.net}
 
     @torch.no_grad()
     def cost(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """The learned cost of a batch of state-action pairs, in [0, 1]."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
         action_t = torch.as_tensor(np.asarray(action, dtype=np.float32), device=self.device)
-        return self.cost_net(obs_t, action_t).cpu().numpy()
+        return self.learned_cost.net(obs_t, action_t).cpu().numpy()
 
-    def checkpoint_extras(self) -> dict:
-        """The cost network, so a resumed run does not learn it again."""
-        return {"cost": self.cost_net.state_dict()}
+    def state_dict(self) -> dict:
+        """What resumes the run: the learner and the cost piece."""
+        return {"learner": self.learner.state_dict(), "cost": self.learned_cost.state_dict()}
 
-    def prepare_reward(self, data: OfflineData, logger: Logger, checkpoint: dict | None) -> None:
-        """Learn the cost (or restore it from the checkpoint)."""
-        if checkpoint is not None:
-            with logger.restoring():
-                self.cost_net.load_state_dict(checkpoint["cost"])
-            return
-        keys = ("obs", "action", "timestep")
-        expert = to_tensors(data.expert, self.device, keys)
-        exploratory = to_tensors(data.exploratory, self.device, keys)
-        optimiser = fused_adam(self.cost_net.parameters(), self.config.cost_lr)
-        generator = self.learner.generator
-        bar = logger.progress(self.config.cost_updates, f"{type(self).__name__} cost")
-        for update in range(1, self.config.cost_updates + 1):
-            with self.learner.sac.autocast():
-                loss = self.cost_loss(
-                    sample_rows(expert, self.config.cost_batch_size, generator),
-                    sample_rows(exploratory, self.config.cost_batch_size, generator),
-                )
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
-            if update % self.config.log_every == 0:
-                logger.log(update, {"cost_loss": loss.item()}, section="cost")
-            bar.update(1)
-        bar.close()
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.learner.load_state_dict(state["learner"])
+        self.learned_cost.load_state_dict(state["cost"])
 
-    def cost_loss(self, expert: dict, exploratory: dict) -> torch.Tensor:
-        """The classifier's loss on one expert and one exploratory batch."""
+
+class CostFirstAgent(LearnedCostAgent):
+    """Base of ORIL and TGR, which differ only in their classifier's loss (:meth:`cost_loss`)."""
+
+    Config = CostFirstConfig
+
+    def fit(self, data: OfflineData, *, logger: Logger) -> None:
+        """``docs/ALGORITHMS.md``, "ORIL" and "TGR": the dynamics ensemble and the learner; the cost classifier,
+        learned once from ``D_E`` against the exploratory data with :meth:`cost_loss`; then the learner on the
+        cost's reward."""
+        generator = self.start_learner(data, logger, with_reward=False)
+        self.learned_cost = LearnedCost(self.dims, self.config, generator)
+        if not self.resume(logger):
+            name = type(self).__name__
+            self.learned_cost.train(self.cost_loss(), data, generator, logger, self.config.cost_updates, name)
+        self.train_learner(self.learned_cost.reward, logger)
+
+    def cost_loss(self) -> CostLoss:
+        """The classifier's loss at this config."""
         raise NotImplementedError

@@ -31,12 +31,15 @@ from torch.nn import functional as F
 from baselines.termination import termination_fn
 from offirl_bench.config import AT_LEAST_ONE, POSITIVE
 from offirl_bench.data import Transitions
-from offirl_bench.nn import EnsembleLinear, fused_adam
+from offirl_bench.nn import EnsembleLinear, autocast, fused_adam, init_parameters
 from offirl_bench.results import save_torch_atomically
 
 WEIGHT_DECAYS = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
 Precision = Literal["float32", "bfloat16"]
 PRECISIONS = get_args(Precision)
+CACHE_VERSION = 2
+"""Part of every cache key; raised when the same key would train a different ensemble (2: weights drawn from the
+ensemble's own generator instead of the global RNG)."""
 
 
 @dataclass
@@ -103,7 +106,7 @@ class DynamicsEnsemble(nn.Module):
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.config.members, -1, -1)
         x = F.silu(self.hidden[0](x))
-        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bfloat16"):
+        with autocast(x.device, self.config.precision):
             for layer in self.hidden[1:]:
                 x = F.silu(layer(x))
         mean, logvar = self.head(x.float()).chunk(2, dim=-1)
@@ -151,14 +154,13 @@ def train_dynamics(
     data: Transitions, config: DynamicsConfig, with_reward: bool, seed: int, device: torch.device, progress=None
 ) -> tuple[DynamicsEnsemble, dict]:
     """Train an ensemble on ``data``; returns it and its training report (holdout MSE, epochs, updates)."""
-    generator = torch.Generator(device=device).manual_seed(seed)
-    torch.manual_seed(seed)
+    generator = torch.Generator(device=device).manual_seed(seed)  # its own: a cached ensemble is a function of seed
     obs = torch.as_tensor(data.obs, device=device)
     action = torch.as_tensor(data.action, device=device)
     target = torch.as_tensor(_targets(data, with_reward), dtype=torch.float32, device=device)
     perm = torch.randperm(len(obs), generator=generator, device=device)
     holdout, train = perm[: min(config.holdout, len(obs) // 5)], perm[min(config.holdout, len(obs) // 5) :]
-    model = DynamicsEnsemble(obs.shape[1], action.shape[1], config, with_reward).to(device)
+    model = init_parameters(DynamicsEnsemble(obs.shape[1], action.shape[1], config, with_reward).to(device), generator)
     inputs = torch.cat([obs[train], action[train]], -1)
     model.input_mean.copy_(inputs.mean(0))
     model.input_std.copy_(inputs.std(0).clamp_min(1e-6))
@@ -248,7 +250,14 @@ def cached_dynamics(
         del identity["precision"]  # float32 ensembles keep the keys they had before precision was a field
     key = hashlib.sha256(
         json.dumps(
-            {"data": data_fingerprint(data), "config": identity, "reward": with_reward, "seed": seed}, sort_keys=True
+            {
+                "data": data_fingerprint(data),
+                "config": identity,
+                "reward": with_reward,
+                "seed": seed,
+                "version": CACHE_VERSION,
+            },
+            sort_keys=True,
         ).encode()
     ).hexdigest()[:20]
     path = cache_dir() / f"{env_id}-{key}.pt"

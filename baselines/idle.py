@@ -19,7 +19,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
-from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, fused_adam, mlp
+from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, autocast, fused_adam, init_parameters, mlp
 
 PolicySampler = Callable[[torch.Tensor], torch.Tensor]
 GeneratorLoss = Literal["adversarial", "weighted_mle"]
@@ -148,8 +148,7 @@ class Idle(nn.Module):
         ``batch`` holds transitions ``s_t, s_t1, done``, future pairs ``s_plus, a_plus``,
         states ``s`` and pairs ``s_hat, a_hat``, all drawn from ``D``.
         """
-        bfloat16 = self.config.precision == "bfloat16"
-        with torch.autocast(batch["s"].device.type, dtype=torch.bfloat16, enabled=bfloat16):
+        with autocast(batch["s"].device, self.config.precision):
             return self._update(batch, policy, generator)
 
     def _update(self, batch: dict, policy: PolicySampler, generator: torch.Generator | None) -> dict:
@@ -214,8 +213,12 @@ def idle_batch(tensors: dict[str, torch.Tensor], batch_size: int, generator: tor
     }
 
 
-def make_idle(data_tensors: dict[str, torch.Tensor], discount: float, config: IdleConfig) -> Idle:
-    """An Idle learner of the occupancy of ``discount``, standardised on the data's states and actions."""
+def make_idle(
+    data_tensors: dict[str, torch.Tensor], discount: float, config: IdleConfig, generator: torch.Generator
+) -> Idle:
+    """An Idle learner of the occupancy of ``discount``, standardised on the data's states and actions, its weights
+    drawn from ``generator``."""
     obs, action = data_tensors["obs"], data_tensors["action"]
     stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
-    return Idle(obs.shape[1], action.shape[1], discount, config, *stats).to(obs.device)
+    idle = Idle(obs.shape[1], action.shape[1], discount, config, *stats).to(obs.device)
+    return init_parameters(idle, generator)

@@ -1,22 +1,23 @@
-"""ORIL (Zolna et al. 2020): a positive-unlabelled reward classifier, then the COMBO learner on ``-c``."""
+"""ORIL (Zolna et al. 2020): a positive-unlabelled reward classifier, then the COMBO learner on its reward."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import ClassVar
 
 import torch
 from torch.nn import functional as F
 
 from baselines.combo import ComboConfig
-from baselines.cost import LearnedCostAgent, LearnedCostConfig
+from baselines.cost import CostFirstAgent, CostFirstConfig, CostLoss, CostNetwork
 from offirl_bench.config import FRACTION
 
 COST_SMOKE = {"cost_updates": 20, "cost_batch_size": 32, "cost_hidden": 8}
 
 
 @dataclass
-class ORILConfig(LearnedCostConfig):
+class ORILConfig(CostFirstConfig):
     """ORIL: the COMBO learner's fields plus the PU classifier's."""
 
     phi: float = 0.5
@@ -34,20 +35,24 @@ class ORILConfig(LearnedCostConfig):
     BOUNDS: ClassVar[dict] = {"phi": FRACTION}
 
 
-class ORIL(LearnedCostAgent):
+def pu_risk(net: CostNetwork, expert: dict, exploratory: dict, phi: float, non_negative: bool) -> torch.Tensor:
+    """``phi E_E[-log R] + E_b[-log(1-R)] - phi E_E[-log(1-R)]`` with ``R = 1 - c`` (optionally non-negative)."""
+    z_expert = net.logits(expert["obs"], expert["action"])
+    z_explore = net.logits(exploratory["obs"], exploratory["action"])
+    expert_positive = F.softplus(z_expert).mean()  # -log R on expert data
+    expert_negative = F.softplus(-z_expert).mean()  # -log(1 - R) on expert data
+    unlabelled_negative = F.softplus(-z_explore).mean()  # -log(1 - R) on exploratory data
+    negative_risk = unlabelled_negative - phi * expert_negative
+    if non_negative:
+        negative_risk = torch.clamp(negative_risk, min=0.0)
+    return phi * expert_positive + negative_risk
+
+
+class ORIL(CostFirstAgent):
     """ORIL: positive-unlabelled reward learning from expert and exploratory data."""
 
     Config = ORILConfig
 
-    def cost_loss(self, expert: dict, exploratory: dict) -> torch.Tensor:
-        """``phi E_E[-log R] + E_b[-log(1-R)] - phi E_E[-log(1-R)]`` with ``R = 1 - c`` (optionally non-negative)."""
-        phi = self.config.phi
-        z_expert = self.cost_net.logits(expert["obs"], expert["action"])
-        z_explore = self.cost_net.logits(exploratory["obs"], exploratory["action"])
-        expert_positive = F.softplus(z_expert).mean()  # -log R on expert data
-        expert_negative = F.softplus(-z_expert).mean()  # -log(1 - R) on expert data
-        unlabelled_negative = F.softplus(-z_explore).mean()  # -log(1 - R) on exploratory data
-        negative_risk = unlabelled_negative - phi * expert_negative
-        if self.config.non_negative:
-            negative_risk = torch.clamp(negative_risk, min=0.0)
-        return phi * expert_positive + negative_risk
+    def cost_loss(self) -> CostLoss:
+        """The classifier's loss: the PU risk at this config's ``phi`` and ``non_negative``."""
+        return partial(pu_risk, phi=self.config.phi, non_negative=self.config.non_negative)

@@ -114,6 +114,17 @@ def with_values(config, values: dict[str, object]):
     return dataclasses.replace(config, **direct)
 
 
+def config_from_dict(config_cls: type, values: dict):
+    """The config that ``dataclasses.asdict`` turned into ``values`` (nested configs rebuilt as their classes)."""
+    types = typing.get_type_hints(config_cls)
+    fields = {}
+    for key, value in values.items():
+        kind = types.get(key)
+        nested = isinstance(kind, type) and dataclasses.is_dataclass(kind)
+        fields[key] = config_from_dict(kind, value) if nested else value
+    return config_cls(**fields)
+
+
 def bounds_of(config_cls: type) -> dict[str, Bound]:
     """The valid ranges of a config class's fields, its bases' first."""
     bounds: dict[str, Bound] = {}
@@ -157,8 +168,9 @@ def parse_overrides(config_cls: type, overrides: list[str]) -> dict:
         if not sep:
             raise UserError(f"--set takes key=value, got {item!r}")
         if key not in names:
-            close = difflib.get_close_matches(key, names, n=1)
-            hint = f"; did you mean {close[0]}?" if close else f"; fields: {', '.join(names)}"
+            nested = [name for name in names if name.endswith("." + key)]  # lr -> learner.lr, dynamics.lr
+            close = nested or difflib.get_close_matches(key, names, n=1)
+            hint = f"; did you mean {' or '.join(close)}?" if close else f"; fields: {', '.join(names)}"
             raise UserError(f"unknown config key {key!r} for {config_cls.__name__}{hint}")
         values[key] = parse_value(key, raw, leaves[key][2])
     return values

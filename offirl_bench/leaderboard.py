@@ -51,8 +51,10 @@ def group_runs(records: list[dict]) -> dict[str, dict[str, list[dict]]]:
 
 
 def config_groups(runs: list[dict]) -> list[list[dict]]:
-    """Runs split by resolved config (bookkeeping fields aside; a field one record lacks, because it was added
-    to the config after that record was made, is not compared), in order of first appearance."""
+    """Runs split by resolved config, compared field by dotted field, in order of first appearance. Bookkeeping
+    fields aside; a field only the newer record has (added to the config after the older was made) is not
+    compared, but when each record has fields the other lacks (a field renamed, moved into a nested config or
+    removed), the configs differ."""
     groups: list[list[dict]] = []
     for record in runs:
         for group in groups:
@@ -65,8 +67,21 @@ def config_groups(runs: list[dict]) -> list[list[dict]]:
 
 
 def _same_config(a: dict, b: dict) -> bool:
-    shared = (set(a) & set(b)) - set(BOOKKEEPING_FIELDS)
-    return all(a[k] == b[k] for k in shared)
+    a, b = _leaves(a), _leaves(b)
+    if not (a.keys() <= b.keys() or b.keys() <= a.keys()):
+        return False
+    return all(a[k] == b[k] for k in a.keys() & b.keys())
+
+
+def _leaves(config: dict, prefix: str = "") -> dict:
+    """A record's config as ``{dotted name: value}``, bookkeeping fields left out."""
+    leaves = {}
+    for key, value in config.items():
+        if isinstance(value, dict):
+            leaves.update(_leaves(value, f"{prefix}{key}."))
+        elif prefix or key not in BOOKKEEPING_FIELDS:
+            leaves[prefix + key] = value
+    return leaves
 
 
 def score_matrix(runs_by_task: dict[str, list[dict]], tasks: list[str]) -> np.ndarray | None:

@@ -30,6 +30,12 @@ def resolve_device(name: str = "auto") -> torch.device:
     return torch.device(name)
 
 
+def autocast(device: torch.device | str, precision: str):
+    """The forward passes' precision context: bfloat16 autocast for ``precision="bfloat16"``, else a no-op."""
+    device_type = device if isinstance(device, str) else device.type
+    return torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
+
+
 def fused_adam(params, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
     """Adam with the fused kernel (one kernel for all parameters, on CPU and CUDA)."""
     return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
@@ -49,6 +55,23 @@ class EnsembleLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.baddbmm(self.bias, x, self.weight)
+
+
+@torch.no_grad()
+def init_parameters(module: nn.Module, generator: torch.Generator) -> nn.Module:
+    """Re-draw every linear layer of ``module`` from ``generator`` (PyTorch's default scheme), so a network's
+    weights come from the run's one generator and not from the global RNG. Returns ``module``."""
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
+            if layer.bias is not None:
+                bound = 1.0 / math.sqrt(layer.in_features)
+                layer.bias.uniform_(-bound, bound, generator=generator)
+        elif isinstance(layer, EnsembleLinear):
+            bound = 1.0 / math.sqrt(layer.weight.shape[1])
+            layer.weight.uniform_(-bound, bound, generator=generator)
+            layer.bias.uniform_(-bound, bound, generator=generator)
+    return module
 
 
 class EnsembleMLP(nn.Module):

@@ -15,7 +15,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from offirl_bench.nn import EnsembleMLP, SquashedGaussianActor, fused_adam
+from offirl_bench.nn import EnsembleMLP, SquashedGaussianActor, autocast, fused_adam, init_parameters
 
 CriticRegulariser = Callable[["SAC", dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict]]
 
@@ -67,32 +67,43 @@ class SAC(nn.Module):
         self.critic_opt = fused_adam(self.critic.parameters(), config.critic_lr)
         self.alpha_opt = fused_adam([self.log_alpha], config.alpha_lr)
 
+    @torch.no_grad()
+    def reset_parameters(self, generator: torch.Generator) -> SAC:
+        """Draw the actor's and critics' weights from ``generator`` (the targets copy the critics). Returns self."""
+        init_parameters(self.actor, generator)
+        init_parameters(self.critic, generator)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        return self
+
     def q_values(self, obs: torch.Tensor, action: torch.Tensor, target: bool = False) -> torch.Tensor:
         """Both critics' values, shape ``(2, batch)``; obs and action may carry a leading member axis."""
         net = self.critic_target if target else self.critic
         return net(torch.cat([obs, action], dim=-1)).squeeze(-1).float()
 
     def update(
-        self, batch: dict[str, torch.Tensor], critic_regulariser: CriticRegulariser | None = None
+        self,
+        batch: dict[str, torch.Tensor],
+        critic_regulariser: CriticRegulariser | None = None,
+        generator: torch.Generator | None = None,
     ) -> dict[str, torch.Tensor]:
         """One gradient step on critics, actor and temperature from ``batch``.
 
         ``batch`` holds ``obs``, ``action``, ``reward``, ``next_obs`` and ``done``.
         ``critic_regulariser(sac, batch, q)`` may add a term to the critic loss
-        (COMBO's conservative term); it returns the term and its metrics.
+        (COMBO's conservative term); it returns the term and its metrics. The
+        actor's samples come from ``generator`` (``None``: the global RNG).
         """
         with self.autocast():
-            return self._update(batch, critic_regulariser)
+            return self._update(batch, critic_regulariser, generator)
 
     def autocast(self):
         """The precision context of the networks' forward passes (a no-op at ``float32``)."""
-        device = self.log_alpha.device.type
-        return torch.autocast(device, dtype=torch.bfloat16, enabled=self.config.precision == "bfloat16")
+        return autocast(self.log_alpha.device, self.config.precision)
 
-    def _update(self, batch: dict, critic_regulariser: CriticRegulariser | None) -> dict[str, torch.Tensor]:
+    def _update(self, batch: dict, critic_regulariser: CriticRegulariser | None, generator) -> dict[str, torch.Tensor]:
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
-            next_action, next_logp = self.actor.sample(batch["next_obs"])
+            next_action, next_logp = self.actor.sample(batch["next_obs"], generator)
             next_q = self.q_values(batch["next_obs"], next_action, target=True).min(0).values
             target = batch["reward"] + self.config.gamma * (1 - batch["done"]) * (next_q - alpha * next_logp)
         q = self.q_values(batch["obs"], batch["action"])
@@ -106,7 +117,7 @@ class SAC(nn.Module):
         critic_loss.backward()
         self.critic_opt.step()
 
-        action, logp = self.actor.sample(batch["obs"])
+        action, logp = self.actor.sample(batch["obs"], generator)
         self.critic.requires_grad_(False)
         actor_q = self.q_values(batch["obs"], action).min(0).values
         self.critic.requires_grad_(True)

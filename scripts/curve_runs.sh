@@ -2,7 +2,9 @@
 # The learning-curve runs of issue 12, one lane per core: `bash scripts/curve_runs.sh long` (COMBO on hopper-medium
 # to 200k learner updates) and `bash scripts/curve_runs.sh forms` (ORIL and TGR on hopper-mixed at the standard
 # budget, once per reward form), `bash scripts/curve_runs.sh expert [AGENT]` (AGENT, default ORIL, with a quarter of
-# the learner's real rows from the expert). Finished records are skipped; a killed run resumes from its checkpoint.
+# the learner's real rows from the expert), `bash scripts/curve_runs.sh combo [--set ...]` (COMBO on hopper-medium,
+# seeds 0-2, standard budget plus the given fields). Finished records are skipped; a killed run resumes from its
+# checkpoint.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY="${PYTHON:-.venv/bin/python}"
@@ -11,13 +13,15 @@ run() {  # out task agent seed [--set ...]
   "$PY" -m offirl_bench.cli eval --agent "$agent" --task "$task" --seed "$seed" --threads 1 --out "$out" \
     --resume "$@" || echo "curve_runs: $agent $task seed $seed $* failed" >&2
 }
-case "${1:?usage: curve_runs.sh long|forms|expert [AGENT]}" in
+case "${1:?usage: curve_runs.sh long|forms|expert [AGENT]|combo [--set ...]}" in
   long)
     run leaderboard/curves hopper-medium combo 0 --set updates=200000 --eval-every 10000 ;;
   expert)  # the expert demonstrations' share of the learner's real rows
     for seed in 0 1 2; do
-      run leaderboard/diagnostics/expert-fraction hopper-mixed "${2:-oril}" $seed --set expert_fraction=0.25
+      run leaderboard/diagnostics/expert-fraction hopper-mixed "${2:-oril}" $seed --set learner.expert_fraction=0.25
     done ;;
+  combo)  # candidates for the standard budget
+    for seed in 0 1 2; do run leaderboard/diagnostics/budget-candidates hopper-medium combo $seed "${@:2}"; done ;;
   forms)
     for agent in oril tgr; do
       for form in minus_cost gail airl; do

@@ -84,9 +84,9 @@ def test_learned_cost_reward_charges_terminations_the_absorbing_cost(mixed_data,
     obs = torch.as_tensor(mixed_data[False].exploratory.obs[:4])
     action = torch.as_tensor(mixed_data[False].exploratory.action[:4])
     done = torch.tensor([0.0, 1.0, 0.0, 1.0])
-    reward = agent.reward({"obs": obs, "action": action, "done": done})
-    plain = -agent.cost_net(obs, action).detach()
-    gamma = agent.config.gamma
+    reward = agent.learned_cost.reward({"obs": obs, "action": action, "done": done})
+    plain = -agent.learned_cost.net(obs, action).detach()
+    gamma = agent.config.learner.gamma
     assert torch.allclose(reward, plain - done * gamma / (1 - gamma) * agent.config.absorbing_cost)
 
 
@@ -103,8 +103,8 @@ def test_oril_pu_risk_is_bounded_below_only_with_the_correction(non_negative, mi
     exploratory = {"obs": torch.ones(8, dims.obs_dim), "action": torch.zeros(8, dims.act_dim)}
     losses = []
     for sureness in (10.0, 100.0):
-        agent.cost_net = type("Sure", (), {"logits": lambda self, obs, action, s=sureness: (2 * obs[:, 0] - 1) * s})()
-        losses.append(agent.cost_loss(expert, exploratory).item())
+        sure = type("Sure", (), {"logits": lambda self, obs, action, s=sureness: (2 * obs[:, 0] - 1) * s})()
+        losses.append(agent.cost_loss()(sure, expert, exploratory).item())
     if non_negative:
         assert min(losses) >= 0
     else:
@@ -121,9 +121,9 @@ def test_reward_forms_are_the_named_functions_of_the_cost(form, mixed_data, tmp_
     agent.config.reward_form = form
     obs = torch.as_tensor(mixed_data[False].exploratory.obs[:4])
     action = torch.as_tensor(mixed_data[False].exploratory.action[:4])
-    c = agent.cost_net(obs, action).detach().double()
+    c = agent.learned_cost.net(obs, action).detach().double()
     expected = {"minus_cost": -c, "gail": -torch.log(c), "airl": torch.log(1 - c) - torch.log(c)}[form]
-    reward = agent.reward({"obs": obs, "action": action, "done": torch.zeros(4)})
+    reward = agent.learned_cost.reward({"obs": obs, "action": action, "done": torch.zeros(4)})
     assert torch.allclose(reward.double(), expected, atol=1e-5)
     assert absorbing_reward(0.5, form) == pytest.approx({"minus_cost": -0.5, "gail": np.log(2), "airl": 0.0}[form])
     # the absorbing state is the worst a step can be: no visited pair's reward is below it
@@ -132,10 +132,8 @@ def test_reward_forms_are_the_named_functions_of_the_cost(form, mixed_data, tmp_
 
 @pytest.mark.parametrize("name", ["combo", "cameron"])
 def test_bfloat16_learner_trains_and_acts_in_float32(name, mixed_data, tmp_path):
-    import dataclasses
-
     cls = resolve_agent(name)
-    config = dataclasses.replace(make_config(cls.Config, "smoke"), precision="bfloat16")
+    config = make_config(cls.Config, "smoke", ["learner.precision=bfloat16"])
     agent = cls(config, seed=0, device="cpu")
     logger = Logger(tmp_path, quiet=True)
     agent.fit(mixed_data[cls.uses_true_reward], logger=logger)
@@ -171,7 +169,106 @@ def test_expert_fraction_sets_apart_that_share_of_the_real_rows():
         OBS_DIM, ACT_DIM, DynamicsConfig(members=2, elites=1, hidden=8, layers=1), with_reward=True
     )
     for fraction, expected in ((0.25, 16), (-1.0, None)):
-        config = dataclasses.replace(make_config(ComboConfig, "smoke"), expert_fraction=fraction)
+        config = dataclasses.replace(make_config(ComboConfig, "smoke").learner, expert_fraction=fraction)
         learner = synthetic_learner(config, data, model, expert_rows=100)
         from_expert = int((learner.sample_real(64)["obs"][:, 0] == 1000.0).sum())
         assert from_expert == expected if expected is not None else from_expert < 16
+
+
+def test_conservative_term_equals_a_plain_loop_over_states_critics_and_samples():
+    """The fused, reshaped CQL(H) term against the formula computed one state, critic and action at a time."""
+    import math
+
+    import torch
+
+    from baselines.combo import LearnerConfig
+    from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data, synthetic_learner
+
+    data = synthetic_hopper_data(rows=200)
+    model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(members=2, elites=1, hidden=8, layers=1), True)
+    config = LearnerConfig(hidden=8, layers=1, batch_size=10, cql_samples=3, rollout_batch=16, beta=2.0)
+    learner = synthetic_learner(config, data, model)
+    learner._n_real, samples = 4, 3
+    batch = {k: torch.as_tensor(getattr(data, k)[:10]) for k in ("obs", "action", "next_obs")}
+    sac = learner.sac
+    q = sac.q_values(batch["obs"], batch["action"])
+    state = learner.generator.get_state()
+    fused, _ = learner.conservative_term(sac, batch, q)
+    learner.generator.set_state(state)
+    model_obs, model_next = batch["obs"][4:], batch["next_obs"][4:]
+    with torch.no_grad():  # the same draws, in the same order, as the fused term makes them
+        uniform = learner.action_low + learner.action_range * torch.rand((18, ACT_DIM), generator=learner.generator)
+        pi_now, logp_now = sac.actor.sample(model_obs.repeat_interleave(samples, 0), learner.generator)
+        pi_next, logp_next = sac.actor.sample(model_next.repeat_interleave(samples, 0), learner.generator)
+    log_uniform = learner.uniform_log_density.item()
+    expected = 0.0
+    for critic in range(2):
+        pushed_up = []
+        for i in range(6):
+            terms = []
+            for j in range(i * samples, (i + 1) * samples):
+                for action, log_density in (
+                    (uniform[j], log_uniform),
+                    (pi_now[j], logp_now[j]),
+                    (pi_next[j], logp_next[j]),
+                ):
+                    value = sac.q_values(model_obs[i : i + 1], action[None])[critic, 0].item()
+                    terms.append(value - float(log_density))
+            pushed_up.append(math.log(sum(math.exp(t) for t in terms)))
+        pushed_down = [
+            sac.q_values(batch["obs"][i : i + 1], batch["action"][i : i + 1])[critic, 0].item() for i in range(4)
+        ]
+        expected += sum(pushed_up) / 6 - sum(pushed_down) / 4
+    assert fused.item() == pytest.approx(2.0 * expected, rel=1e-4)
+
+
+def test_cameron_fills_its_cost_buffer_in_the_configured_proportions():
+    import torch
+
+    from baselines.cameron import CAMERON, CameronConfig
+    from offirl_bench.buffer import RingBuffer
+
+    def pairs(marker: float, n: int = 500) -> dict:
+        return {"obs": torch.full((n, 2), marker), "action": torch.zeros(n, 1)}
+
+    for shares, expected in (((0.5, 0.25, 0.25), (32, 16, 16)), ((1.0, 1.0, 0.0), (32, 32, 0))):
+        overrides = [f"{name}={share}" for name, share in zip(("f_A", "f_B", "f_D"), shares)] + ["cost_samples=64"]
+        agent = CAMERON(make_config(CameronConfig, "smoke", overrides), seed=0, device="cpu")
+        agent.generator = agent.make_generator()
+        agent.cost_buffer = RingBuffer(1000, {"obs": (2,), "action": (1,)})
+        agent.exploratory = pairs(3.0)
+        agent.fill_cost_buffer(pairs(1.0), pairs(2.0))
+        markers = agent.cost_buffer.rows()["obs"][:, 0]
+        assert tuple(int((markers == m).sum()) for m in (1.0, 2.0, 3.0)) == expected
+
+
+def test_cosine_actor_decay_reaches_zero_at_the_runs_end_and_leaves_the_critics_alone():
+    import torch
+
+    from baselines.combo import ComboLearner, LearnerConfig
+    from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data
+
+    data = synthetic_hopper_data(rows=200)
+    model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(members=2, elites=1, hidden=8, layers=1), True)
+    config = LearnerConfig(
+        hidden=8, layers=1, batch_size=8, cql_samples=2, rollout_batch=8, actor_lr=1e-4, actor_lr_decay="cosine"
+    )
+    learner = ComboLearner(
+        config,
+        data,
+        model,
+        "Hopper-v5",
+        -np.ones(ACT_DIM),
+        np.ones(ACT_DIM),
+        torch.Generator().manual_seed(0),
+        torch.device("cpu"),
+        total_updates=4,
+    )
+    rates = []
+    for _ in range(4):
+        learner.update(lambda batch: batch["true_reward"])
+        rates.append(learner.sac.actor_opt.param_groups[0]["lr"])
+    assert rates[0] == pytest.approx(1e-4 * (1 + np.cos(np.pi / 4)) / 2) and rates[-1] == pytest.approx(0, abs=1e-12)
+    assert learner.sac.critic_opt.param_groups[0]["lr"] == config.lr

@@ -77,27 +77,30 @@ def test_run_labels_name_budget_and_changed_fields():
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("lr=inf", "finite"),
-        ("lr=nan", "finite"),
+        ("{learner}lr=inf", "finite"),
+        ("{learner}lr=nan", "finite"),
         ("updates=-1", "must be >= 0"),
-        ("batch_size=0", "must be >= 1"),
-        ("hidden=0", "must be >= 1"),
+        ("{learner}batch_size=0", "must be >= 1"),
+        ("{learner}hidden=0", "must be >= 1"),
         ("log_every=0", "must be >= 1"),
     ],
 )
 def test_every_reference_config_checks_its_ranges_before_any_work(agent, override, message):
+    """BC's network fields are its own; the model-based agents' are their learner's (``learner.lr``)."""
     from offirl_bench.agents import resolve_agent
 
     with pytest.raises(UserError, match=message):
-        make_config(resolve_agent(agent).Config, "standard", [override])
+        key = override.format(learner="" if agent == "bc" else "learner.")
+        make_config(resolve_agent(agent).Config, "standard", [key])
 
 
 @pytest.mark.parametrize(
     "agent, override, message",
     [
-        ("combo", "gamma=2", r"in \[0, 1\)"),
-        ("combo", "beta=nan", "finite"),
-        ("combo", "real_fraction=1.5", r"in \[0, 1\]"),
+        ("combo", "learner.gamma=2", r"in \[0, 1\)"),
+        ("combo", "learner.beta=nan", "finite"),
+        ("combo", "learner.real_fraction=1.5", r"in \[0, 1\]"),
+        ("combo", "lr=0.1", "did you mean learner.lr or dynamics.lr"),
         ("combo", "dynamics.max_epochs=0", ">= 1"),
         ("cameron", "idle.lr=-1", "> 0"),
         ("cameron", "idle.conditon=state", "did you mean idle.condition"),
@@ -123,5 +126,6 @@ def test_every_budget_of_every_reference_agent_is_within_its_ranges():
 def test_bookkeeping_fields_do_not_make_a_row():
     from offirl_bench.agents import resolve_agent
 
-    config = make_config(resolve_agent("combo").Config, "standard", ["log_every=7", "eval_every=3", "lr=0.01"])
-    assert config_identity(config, "standard") == {"lr": 0.01}
+    overrides = ["log_every=7", "eval_every=3", "learner.lr=0.01"]
+    config = make_config(resolve_agent("combo").Config, "standard", overrides)
+    assert config_identity(config, "standard") == {"learner.lr": 0.01}

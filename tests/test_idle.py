@@ -58,11 +58,10 @@ def off_policy_data(n: int, rng) -> dict[str, torch.Tensor]:
 
 
 def trained_idle(g: float, generator_loss: str, updates: int = 4000, data=None, condition: str = "state", **fields):
-    torch.manual_seed(0)
     data = linear_gaussian_data(20_000, np.random.default_rng(0)) if data is None else data
     config = IdleConfig(lr=1e-3, hidden=64, layers=2, generator_loss=generator_loss, condition=condition, **fields)
-    idle = make_idle(data, g, config)
     generator = torch.Generator().manual_seed(0)
+    idle = make_idle(data, g, config, generator)
     policy = behaviour_policy(generator)
     for _ in range(updates):
         idle.update(idle_batch(data, 256, generator), policy, generator)
@@ -76,15 +75,15 @@ def ratio_correlation(idle, g: float, rng) -> float:
     return np.corrcoef(predicted, true_log_ratio(s, s_plus, g).reshape(-1))[0, 1]
 
 
-@pytest.mark.parametrize("g, generator_loss", [(0.5, "weighted_mle"), (0.8, "adversarial")])
-def test_evaluation_odds_track_the_occupancy_ratio(g, generator_loss):
-    idle, _ = trained_idle(g, generator_loss)
-    assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8, "E/(1-E) must track rho/P_D"
+def test_evaluation_odds_track_the_occupancy_ratio_under_the_adversarial_generator():
+    idle, _ = trained_idle(0.8, "adversarial")
+    assert ratio_correlation(idle, 0.8, np.random.default_rng(1)) > 0.8, "E/(1-E) must track rho/P_D"
 
 
-def test_weighted_mle_generator_matches_the_occupancy():
+def test_weighted_mle_generator_and_its_odds_match_the_occupancy():
     g = 0.5
     idle, generator = trained_idle(g, "weighted_mle")
+    assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8, "E/(1-E) must track rho/P_D"
     rng = np.random.default_rng(2)
     for s0 in (-1.5, 0.0, 1.5):
         generated, _ = idle.generate(torch.full((3000, 1), s0), generator)

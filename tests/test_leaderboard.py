@@ -97,6 +97,16 @@ def test_runs_whose_configs_differ_are_never_averaged_under_one_row(tmp_path):
     assert "| oril [config 2] | 90.0 ± 0.0 (n=1) |" in text
 
 
+def test_a_field_moved_into_a_nested_config_makes_a_row_of_its_own(tmp_path):
+    results = tmp_path / "results"
+    write_run(results, "combo", "hopper-medium", 0, 10.0, config={"updates": 20000, "lr": 3e-4})
+    write_run(results, "combo", "hopper-medium", 1, 30.0, config={"updates": 20000, "learner": {"lr": 3e-4}})
+    write_run(results, "combo", "hopper-medium", 2, 50.0, config={"updates": 20000, "learner": {"lr": 3e-4, "x": 1}})
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    assert "| combo [config 1] | 10.0 ± 0.0 (n=1) |" in text
+    assert "| combo [config 2] | 40.0 ± 10.0 (n=2) |" in text
+
+
 def test_curves_get_a_figure_per_task_and_the_best_of_run_table(tmp_path):
     results = tmp_path / "results"
     for seed in range(3):

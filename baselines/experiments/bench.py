@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from baselines.combo import ComboConfig, ComboLearner
+from baselines.combo import ComboLearner, LearnerConfig
 from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
 from offirl_bench.data import Transitions
 from offirl_bench.errors import UserError
@@ -98,7 +98,7 @@ def flops_of(step) -> int:
 def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10, precision: str = "float32"):
     """One COMBO learner update at the given sizes (model rollouts every 1000 updates, as in the paper)."""
     data = synthetic_hopper_data()
-    config = ComboConfig(
+    config = LearnerConfig(
         hidden=hidden,
         layers=layers,
         batch_size=batch,

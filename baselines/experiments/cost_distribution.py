@@ -8,11 +8,12 @@ The diagnostic behind the ORIL and TGR findings in leaderboard/diagnostics/READM
 import argparse
 import tempfile
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import torch
 
+from baselines.common import data_dims
+from baselines.cost import LearnedCost
 from offirl_bench.agents import resolve_agent
 from offirl_bench.config import make_config
 from offirl_bench.data import load_offline_data, read_transitions
@@ -22,13 +23,15 @@ from offirl_bench.tasks import get_task
 
 
 def main(agent_name: str, task_id: str, overrides: list[str]) -> None:
-    """Learn the cost as the agent's ``fit`` would, then report it."""
+    """Learn the cost as the agent's ``fit`` would (ORIL and TGR: ``cost_loss``), then report it."""
     torch.set_num_threads(1)
     task, cls = get_task(task_id), resolve_agent(agent_name)
     agent = cls(make_config(cls.Config, "standard", overrides), seed=0, device="cpu")
     data = load_offline_data(task)
-    agent.learner = SimpleNamespace(generator=agent.setup(data))  # prepare_reward samples with the learner's
-    agent.prepare_reward(data, Logger(Path(tempfile.mkdtemp()), quiet=True), None)
+    generator = agent.make_generator()
+    agent.learned_cost = LearnedCost(data_dims(data), agent.config, generator)
+    logger = Logger(Path(tempfile.mkdtemp()), quiet=True)
+    agent.learned_cost.train(agent.cost_loss(), data, generator, logger, agent.config.cost_updates, agent_name)
     for dataset_id in task.datasets:
         rows = read_transitions(dataset_id)
         idx = np.random.default_rng(0).choice(len(rows.obs), 5000)

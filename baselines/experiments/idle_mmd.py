@@ -214,23 +214,23 @@ class IdleRun:
     """One Idle learner trained on ``D`` for one policy, measured against the truth every ``eval_every`` updates."""
 
     def __init__(self, real, actor, discount: float, config: IdleConfig, starts, pool, scale: np.ndarray, seed: int):
-        torch.manual_seed(seed)
-        self.generator = torch.Generator().manual_seed(seed)
-        self.idle = make_idle(real, discount, config)
+        self.generator = torch.Generator().manual_seed(seed)  # training's draws
+        self.measuring = torch.Generator().manual_seed(seed + 1)  # the measurements', so they leave training alone
+        self.idle = make_idle(real, discount, config, self.generator)
         self.real, self.actor, self.config = real, actor, config
         self.starts, self.pool, self.scale = starts, pool, scale
 
-    def policy_sample(self, states: torch.Tensor) -> torch.Tensor:
-        """Actions of the measured policy, for Idle's targets."""
+    def policy_sample(self, states: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Actions of the measured policy (drawn from ``generator``, by default training's), for Idle's targets."""
         with torch.no_grad():
-            return self.actor.sample(states)[0]
+            return self.actor.sample(states, generator or self.generator)[0]
 
     def measure(self, truth: np.ndarray) -> dict:
         """The generator's and the E-resampled pairs' MMD to the truth."""
-        s_plus, a_plus = self.idle.generate(self.starts, self.generator)
+        s_plus, a_plus = self.idle.generate(self.starts, self.measuring)
         generated = torch.cat([s_plus, a_plus], -1).numpy() / self.scale
-        actions = self.policy_sample(self.starts)
-        resampled = resampled_pairs(self.idle, self.starts, actions, self.pool, self.generator) / self.scale
+        actions = self.policy_sample(self.starts, self.measuring)
+        resampled = resampled_pairs(self.idle, self.starts, actions, self.pool, self.measuring) / self.scale
         return {"mmd": mmd_squared(generated, truth), "resampled_mmd": mmd_squared(resampled, truth)}
 
     def train(self, truth: np.ndarray, updates: int, eval_every: int, desc: str) -> list[dict]:
