@@ -52,6 +52,21 @@ def test_agent_conformance(name, mixed_data, tmp_path):
         assert cost.shape == (17,) and np.all((cost >= 0) & (cost <= 1))
 
 
+@pytest.mark.parametrize("name", ["bc", "combo", "oril", "tgr", "cameron"])
+def test_reference_agents_draw_nothing_from_the_global_rng(name, mixed_data, tmp_path):
+    """The seeding rule: one generator per run, made from the agent's seed; the global RNG's state is irrelevant."""
+    import torch
+
+    data = mixed_data[uses_true_reward(resolve_agent(name))]
+    obs = data.exploratory.obs[:17]
+    actions = []
+    for global_seed in (1, 2):
+        torch.manual_seed(global_seed)
+        np.random.seed(global_seed)
+        actions.append(fit_smoke(name, data, tmp_path / f"run-{global_seed}").act(obs))
+    assert np.array_equal(*actions)
+
+
 def test_reference_agents_are_registered():
     assert {"bc", "combo", "oril", "tgr", "cameron"} <= set(AGENTS)
     assert not uses_true_reward(resolve_agent("bc"))
