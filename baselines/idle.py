@@ -10,6 +10,7 @@ standardised states and actions; :meth:`Idle.generate` returns raw ones.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Literal
@@ -18,7 +19,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
+from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Bound
 from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, autocast, fused_adam, init_parameters, mlp
 
 PolicySampler = Callable[[torch.Tensor], torch.Tensor]
@@ -36,6 +37,8 @@ class IdleConfig:
         "batch_size": AT_LEAST_ONE,
         "lam": NON_NEGATIVE,
         "clip_scale": POSITIVE,
+        "target_tau": Bound(0, 1, low_open=True),
+        "mixture": AT_LEAST_ONE,
     }
 
     hidden: int = 64
@@ -53,6 +56,13 @@ class IdleConfig:
     ``-mean[w_d log G(s^, a^ | s)]``, maximum likelihood on data pairs weighted by E's odds (mass-covering)."""
     clip_scale: float = 1.0
     """The odds ``w_c`` and ``w_d`` are clipped at ``clip_scale / (1 - g)`` (the paper: 1)."""
+    target_tau: float = 1.0
+    """Polyak factor of a target copy of E that computes the bootstrapped odds ``w_c`` (as C-learning does with
+    its target network); 1: no copy, ``w_c`` comes from E itself (the paper)."""
+    mixture: int = 1
+    """Components of the generator: 1, a diagonal Gaussian (the paper); more, a mixture of diagonal Gaussians,
+    which can put mass on several modes of the occupancy. The adversarial loss trains the components' means and
+    scales but not their weights (a component's choice has no gradient); the weighted MLE trains all three."""
     condition: Literal["state", "state_action"] = "state"
     """What E is conditioned on. ``state``: ``E(s+, a+ | s)``, the paper's form, whose fixed point treats the data's
     action ``a_t`` as the policy's; ``state_action``: ``E(s+, a+ | s, a)`` as C-learning does, trained on the data's
@@ -79,7 +89,10 @@ class Idle(nn.Module):
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
         condition_dim = obs_dim + (act_dim if config.condition == "state_action" else 0)
         self.evaluator = mlp(condition_dim + obs_dim + act_dim, 1, config.hidden, config.layers)
-        self.generator_net = mlp(obs_dim, 2 * (obs_dim + act_dim), config.hidden, config.layers)
+        self.evaluator_target = copy.deepcopy(self.evaluator).requires_grad_(False) if config.target_tau < 1 else None
+        pair_dim = obs_dim + act_dim
+        outputs = config.mixture * 2 * pair_dim + (config.mixture if config.mixture > 1 else 0)
+        self.generator_net = mlp(obs_dim, outputs, config.hidden, config.layers)
         self.register_buffer("obs_mean", obs_mean.float())
         self.register_buffer("obs_std", obs_std.float().clamp_min(1e-6))
         self.register_buffer("act_mean", act_mean.float())
@@ -102,9 +115,13 @@ class Idle(nn.Module):
             raise ValueError("an Idle conditioned on (s, a) needs the action at s")
         return self._pair(s, a)
 
-    def logits(self, s: torch.Tensor, pair: torch.Tensor, a: torch.Tensor | None = None) -> torch.Tensor:
-        """``log(E / (1 - E))`` for a standardised pair given a raw state (and raw action), shape ``(batch,)``."""
-        return self.evaluator(torch.cat([self._condition(s, a), pair], -1)).squeeze(-1).float()
+    def logits(
+        self, s: torch.Tensor, pair: torch.Tensor, a: torch.Tensor | None = None, target: bool = False
+    ) -> torch.Tensor:
+        """``log(E / (1 - E))`` for a standardised pair given a raw state (and raw action), shape ``(batch,)``;
+        ``target``: from E's target copy, when there is one."""
+        net = self.evaluator_target if target and self.evaluator_target is not None else self.evaluator
+        return net(torch.cat([self._condition(s, a), pair], -1)).squeeze(-1).float()
 
     def log_ratio(
         self, s: torch.Tensor, s_plus: torch.Tensor, a_plus: torch.Tensor, a: torch.Tensor | None = None
@@ -114,19 +131,31 @@ class Idle(nn.Module):
         ``a`` is the policy's action at ``s``; only an Idle conditioned on ``state_action`` needs it."""
         return self.logits(s, self._pair(s_plus, a_plus), a)
 
-    def _gaussian(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.generator_net(self._state(s)).float().chunk(2, -1)
-        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+    def _mixture(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Component log-weights ``(batch, K)``, means and log standard deviations ``(batch, K, pair)``."""
+        k, pair_dim = self.config.mixture, self.obs_dim + self.act_dim
+        out = self.generator_net(self._state(s)).float()
+        log_weights = out[:, : k * 2 * pair_dim].new_zeros(len(s), 1) if k == 1 else out[:, -k:].log_softmax(-1)
+        mean, log_std = out[:, : k * 2 * pair_dim].view(len(s), k, 2 * pair_dim).chunk(2, -1)
+        return log_weights, mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def _sample_pair(self, s: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        mean, log_std = self._gaussian(s)
+        log_weights, mean, log_std = self._mixture(s)
+        if self.config.mixture > 1:
+            pick = torch.multinomial(log_weights.exp(), 1, generator=generator).squeeze(-1)
+            rows = torch.arange(len(s), device=s.device)
+            mean, log_std = mean[rows, pick], log_std[rows, pick]
+        else:
+            mean, log_std = mean[:, 0], log_std[:, 0]
         noise = torch.randn(mean.shape, generator=generator, device=mean.device)
         return mean + log_std.exp() * noise
 
     def _generator_loss(self, s, a, hat: torch.Tensor, w_d: torch.Tensor, generator) -> torch.Tensor:
         if self.config.generator_loss == "weighted_mle":
-            mean, log_std = self._gaussian(s)
-            log_density = (-0.5 * ((hat - mean) / log_std.exp()) ** 2 - log_std).sum(-1)
+            log_weights, mean, log_std = self._mixture(s)
+            # per component (batch, K): the diagonal Gaussian's log density of hat, up to a constant
+            component = (-0.5 * ((hat[:, None] - mean) / log_std.exp()) ** 2 - log_std).sum(-1)
+            log_density = torch.logsumexp(log_weights + component, -1)
             return -(w_d * log_density).mean()
         self.evaluator.requires_grad_(False)
         loss = F.softplus(-self.logits(s, self._sample_pair(s, generator), a)).mean()
@@ -161,7 +190,7 @@ class Idle(nn.Module):
             a_s = policy(s) if self.config.condition == "state_action" else None
             next_pair = self._pair(s_t1, a_t1)
             fake = self._sample_pair(s, generator)
-            w_c = self.logits(s_t1, future, a_t1).exp().clamp(max=self.max_weight)
+            w_c = self.logits(s_t1, future, a_t1, target=True).exp().clamp(max=self.max_weight)
             w_d = self.logits(s, hat, a_s).exp().clamp(max=self.max_weight)
         n = len(s_t)
         # one evaluator call over the four (condition, pair) sets, each (n, ...), split back into four (n,) logits
@@ -180,6 +209,10 @@ class Idle(nn.Module):
         self.g_opt.zero_grad(set_to_none=True)
         g_loss.backward()
         self.g_opt.step()
+        if self.evaluator_target is not None:
+            with torch.no_grad():
+                target, online = list(self.evaluator_target.parameters()), list(self.evaluator.parameters())
+                torch._foreach_lerp_(target, online, self.config.target_tau)
         return {"e_loss": e_loss.detach(), "g_loss": g_loss.detach(), "w_c": w_c.mean()}
 
     def get_extra_state(self) -> dict:
@@ -220,5 +253,7 @@ def make_idle(
     drawn from ``generator``."""
     obs, action = data_tensors["obs"], data_tensors["action"]
     stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
-    idle = Idle(obs.shape[1], action.shape[1], discount, config, *stats).to(obs.device)
-    return init_parameters(idle, generator)
+    idle = init_parameters(Idle(obs.shape[1], action.shape[1], discount, config, *stats).to(obs.device), generator)
+    if idle.evaluator_target is not None:
+        idle.evaluator_target.load_state_dict(idle.evaluator.state_dict())
+    return idle

@@ -149,3 +149,17 @@ def test_idle_mmd_command_writes_its_csv_and_figure(tiny_suite, tmp_path):
     (tmp_path / "hopper-mixed.png").unlink()
     assert main(["idle-mmd", "--task", "hopper-mixed", "--redraw", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "hopper-mixed.png").stat().st_size > 1000
+
+
+def test_a_target_copy_of_e_and_a_mixture_generator_keep_the_closed_form():
+    """``target_tau < 1`` (``w_c`` from a slow copy of E, as C-learning does) and ``mixture > 1`` (a Gaussian
+    mixture generator) must still reach the linear-Gaussian system's occupancy."""
+    g = 0.5
+    idle, generator = trained_idle(g, "weighted_mle", target_tau=0.05, mixture=3)
+    assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8
+    rng = np.random.default_rng(2)
+    for s0 in (-1.5, 1.5):
+        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
+        truth = true_occupancy_samples(s0, 3000, rng, g)
+        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
+        assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
