@@ -259,28 +259,16 @@ def test_cameron_fills_its_cost_buffer_in_the_configured_proportions():
 
 
 def test_cosine_actor_decay_reaches_zero_at_the_runs_end_and_leaves_the_critics_alone():
-    import torch
-
-    from baselines.combo import ComboLearner, LearnerConfig
+    from baselines.combo import LearnerConfig
     from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
-    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data
+    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data, synthetic_learner
 
     data = synthetic_hopper_data(rows=200)
     model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(members=2, elites=1, hidden=8, layers=1), True)
     config = LearnerConfig(
         hidden=8, layers=1, batch_size=8, cql_samples=2, rollout_batch=8, actor_lr=1e-4, actor_lr_decay="cosine"
     )
-    learner = ComboLearner(
-        config,
-        data,
-        model,
-        "Hopper-v5",
-        -np.ones(ACT_DIM),
-        np.ones(ACT_DIM),
-        torch.Generator().manual_seed(0),
-        torch.device("cpu"),
-        total_updates=4,
-    )
+    learner = synthetic_learner(config, data, model, total_updates=4)
     rates = []
     for _ in range(4):
         learner.update(lambda batch: batch["true_reward"])

@@ -46,7 +46,7 @@ def synthetic_hopper_data(rows: int = ROWS, seed: int = 0) -> Transitions:
     )
 
 
-def synthetic_learner(config, data: Transitions, model, expert_rows: int = 0) -> ComboLearner:
+def synthetic_learner(config, data: Transitions, model, expert_rows: int = 0, total_updates: int = 0) -> ComboLearner:
     """A COMBO learner on synthetic Hopper-shaped data (actions in [-1, 1], the CPU, generator seed 0)."""
     return ComboLearner(
         config,
@@ -58,6 +58,7 @@ def synthetic_learner(config, data: Transitions, model, expert_rows: int = 0) ->
         torch.Generator().manual_seed(0),
         torch.device("cpu"),
         expert_rows=expert_rows,
+        total_updates=total_updates,
     )
 
 
