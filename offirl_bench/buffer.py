@@ -18,9 +18,8 @@ class RingBuffer:
 
     def add(self, rows: dict[str, torch.Tensor]) -> None:
         """Append a batch of rows (every field, same length)."""
-        first = self.data[next(iter(self.data))]
-        n = len(rows[next(iter(self.data))])
-        idx = (self.pointer + torch.arange(n, device=first.device)) % self.capacity
+        n = len(next(iter(rows.values())))
+        idx = (self.pointer + torch.arange(n)) % self.capacity
         for key, tensor in self.data.items():
             tensor[idx] = torch.as_tensor(rows[key], dtype=tensor.dtype, device=tensor.device)
         self.pointer = (self.pointer + n) % self.capacity
