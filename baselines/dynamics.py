@@ -167,8 +167,9 @@ def train_dynamics(
     optimiser = fused_adam(model.parameters(), config.lr)
     best = torch.full((config.members,), float("inf"), device=device)
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
-    stale, epoch, started = 0, 0, time.perf_counter()
-    for _epoch in range(1, config.max_epochs + 1):
+    stale, epochs, started = 0, 0, time.perf_counter()
+    while epochs < config.max_epochs and stale < config.patience:
+        epochs += 1
         for _ in range(config.updates_per_epoch):
             idx = train[
                 torch.randint(len(train), (config.members, config.batch_size), generator=generator, device=device)
@@ -187,15 +188,13 @@ def train_dynamics(
             stale = 0
         else:
             stale += 1
-        if stale >= config.patience:
-            break
     model.load_state_dict(best_state)
     model.elite_index.copy_(torch.argsort(best)[: config.elites])
     report = {
         "holdout_mse": float(best[model.elite_index].mean()),
         "holdout_mse_members": best.tolist(),
-        "epochs": epoch,
-        "updates": epoch * config.updates_per_epoch,
+        "epochs": epochs,
+        "updates": epochs * config.updates_per_epoch,
         "train_s": time.perf_counter() - started,
         "early_stopped": stale >= config.patience,
     }
