@@ -10,6 +10,7 @@ hands it: the true reward for COMBO, ``-cost`` for the IRL agents built on it
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -46,6 +47,10 @@ class LearnerConfig:
     actor_lr_decay: Literal["constant", "cosine"] = "constant"
     """``cosine``: the actor's learning rate falls along a half cosine to 0 at the run's last update
     (OfflineRL-Kit's COMBO); ``constant``: it stays (the paper)."""
+    policy_average: float = 0.0
+    """Decay of a running (Polyak) average of the actor's weights that is the policy the agent acts with and is
+    scored on, e.g. 0.999 (an average over about the last 1000 updates); 0: the actor itself (the paper). Training
+    and model rollouts always use the actor itself."""
     batch_size: int = 512
     """Transitions per critic batch (paper: 512)."""
     gamma: float = 0.99
@@ -82,6 +87,7 @@ class LearnerConfig:
         "rollout_every": NON_NEGATIVE,
         "lr": POSITIVE,
         "actor_lr": Bound(-1),
+        "policy_average": Bound(0, 1, high_open=True),
         "gamma": DISCOUNT,
         "real_fraction": FRACTION,
         "beta": Bound(-1),
@@ -176,6 +182,9 @@ class ComboLearner:
         sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high))
         self.sac = sac.to(device).reset_parameters(generator)
         self.actor_schedule = actor_schedule(self.sac.actor_opt, config.actor_lr_decay, total_updates)
+        averaged = config.policy_average > 0
+        self.policy = copy.deepcopy(self.sac.actor).requires_grad_(False) if averaged else self.sac.actor
+        """The actor the agent acts with: the actor itself, or its running average (``policy_average``)."""
         self.real = {
             "obs": torch.as_tensor(real.obs, device=device),
             "action": torch.as_tensor(real.action, device=device),
@@ -247,6 +256,10 @@ class ComboLearner:
         self.updates += 1
         metrics = self.sac.update(batch, critic_regulariser=self.conservative_term, generator=self.generator)
         self.actor_schedule.step()
+        if self.policy is not self.sac.actor:
+            with torch.no_grad():
+                average, online = list(self.policy.parameters()), list(self.sac.actor.parameters())
+                torch._foreach_lerp_(average, online, 1 - self.config.policy_average)
         return metrics
 
     def sample_real(self, n: int) -> dict[str, torch.Tensor]:
@@ -296,6 +309,7 @@ class ComboLearner:
             "generator": self.generator.get_state(),
             "updates": self.updates,
             "actor_schedule": self.actor_schedule.state_dict(),
+            "policy": self.policy.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -305,6 +319,7 @@ class ComboLearner:
         self.generator.set_state(state["generator"])
         self.updates = state["updates"]
         self.actor_schedule.load_state_dict(state["actor_schedule"])
+        self.policy.load_state_dict(state["policy"])
 
 
 def actor_schedule(optimiser: torch.optim.Optimizer, decay: str, total_updates: int):
@@ -368,7 +383,7 @@ class ModelBasedAgent(TorchAgent):
             expert_rows=len(data.expert),
             total_updates=self.config.updates,
         )
-        self.actor = self.learner.sac.actor
+        self.actor = self.learner.policy
         return generator
 
     def train_learner(self, reward: RewardFn, logger: Logger) -> None:

@@ -275,3 +275,16 @@ def test_cosine_actor_decay_reaches_zero_at_the_runs_end_and_leaves_the_critics_
         rates.append(learner.sac.actor_opt.param_groups[0]["lr"])
     assert rates[0] == pytest.approx(1e-4 * (1 + np.cos(np.pi / 4)) / 2) and rates[-1] == pytest.approx(0, abs=1e-12)
     assert learner.sac.critic_opt.param_groups[0]["lr"] == config.lr
+
+
+def test_the_averaged_policy_trails_the_actor_and_is_what_the_agent_acts_with(mixed_data, tmp_path):
+    import torch
+
+    cls = resolve_agent("combo")
+    agent = cls(make_config(cls.Config, "smoke", ["learner.policy_average=0.9"]), seed=0, device="cpu")
+    agent.fit(mixed_data[True], logger=Logger(tmp_path, quiet=True))
+    learner = agent.learner
+    assert agent.actor is learner.policy and learner.policy is not learner.sac.actor
+    online = torch.cat([p.flatten() for p in learner.sac.actor.parameters()])
+    average = torch.cat([p.flatten() for p in learner.policy.parameters()])
+    assert not torch.equal(online, average) and (online - average).abs().max() < 0.1
