@@ -25,6 +25,7 @@ from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, FRACTION, NON_NEGATIVE, POSITIVE, Bound
 from offirl_bench.data import OfflineData, Transitions
 from offirl_bench.logger import Logger
+from offirl_bench.nn import polyak_update
 from offirl_bench.sac import SAC, SACConfig
 from offirl_bench.tasks import env_family
 
@@ -257,9 +258,7 @@ class ComboLearner:
         metrics = self.sac.update(batch, critic_regulariser=self.conservative_term, generator=self.generator)
         self.actor_schedule.step()
         if self.policy is not self.sac.actor:
-            with torch.no_grad():
-                average, online = list(self.policy.parameters()), list(self.sac.actor.parameters())
-                torch._foreach_lerp_(average, online, 1 - self.config.policy_average)
+            polyak_update(self.policy, self.sac.actor, 1 - self.config.policy_average)
         return metrics
 
     def sample_real(self, n: int) -> dict[str, torch.Tensor]:

@@ -20,7 +20,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Bound
-from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, autocast, fused_adam, init_parameters, mlp
+from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, autocast, fused_adam, init_parameters, mlp, polyak_update
 
 PolicySampler = Callable[[torch.Tensor], torch.Tensor]
 GeneratorLoss = Literal["adversarial", "weighted_mle"]
@@ -135,7 +135,7 @@ class Idle(nn.Module):
         """Component log-weights ``(batch, K)``, means and log standard deviations ``(batch, K, pair)``."""
         k, pair_dim = self.config.mixture, self.obs_dim + self.act_dim
         out = self.generator_net(self._state(s)).float()
-        log_weights = out[:, : k * 2 * pair_dim].new_zeros(len(s), 1) if k == 1 else out[:, -k:].log_softmax(-1)
+        log_weights = out.new_zeros(len(s), 1) if k == 1 else out[:, -k:].log_softmax(-1)
         mean, log_std = out[:, : k * 2 * pair_dim].view(len(s), k, 2 * pair_dim).chunk(2, -1)
         return log_weights, mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
@@ -210,9 +210,7 @@ class Idle(nn.Module):
         g_loss.backward()
         self.g_opt.step()
         if self.evaluator_target is not None:
-            with torch.no_grad():
-                target, online = list(self.evaluator_target.parameters()), list(self.evaluator.parameters())
-                torch._foreach_lerp_(target, online, self.config.target_tau)
+            polyak_update(self.evaluator_target, self.evaluator, self.config.target_tau)
         return {"e_loss": e_loss.detach(), "g_loss": g_loss.detach(), "w_c": w_c.mean()}
 
     def get_extra_state(self) -> dict:

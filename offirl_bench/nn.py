@@ -74,6 +74,13 @@ def init_parameters(module: nn.Module, generator: torch.Generator) -> nn.Module:
     return module
 
 
+@torch.no_grad()
+def polyak_update(average: nn.Module, online: nn.Module, weight: float) -> None:
+    """Move every parameter of ``average`` a fraction ``weight`` of the way to ``online``'s (a target network's
+    or a running average's step)."""
+    torch._foreach_lerp_(list(average.parameters()), list(online.parameters()), weight)
+
+
 class EnsembleMLP(nn.Module):
     """An MLP whose every layer is an :class:`EnsembleLinear`.
 

@@ -15,7 +15,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from offirl_bench.nn import EnsembleMLP, SquashedGaussianActor, autocast, fused_adam, init_parameters
+from offirl_bench.nn import EnsembleMLP, SquashedGaussianActor, autocast, fused_adam, init_parameters, polyak_update
 
 CriticRegulariser = Callable[["SAC", dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict]]
 
@@ -134,11 +134,8 @@ class SAC(nn.Module):
         metrics.update(actor_loss=actor_loss.detach(), alpha=alpha, entropy=-logp.detach().mean())
         return metrics
 
-    @torch.no_grad()
     def _update_target(self) -> None:
-        online = list(self.critic.parameters())
-        target = list(self.critic_target.parameters())
-        torch._foreach_lerp_(target, online, self.config.tau)
+        polyak_update(self.critic_target, self.critic, self.config.tau)
 
     def get_extra_state(self) -> dict:
         """The three optimisers' states: ``state_dict()`` holds them beside the weights, so that one
