@@ -52,6 +52,9 @@ class LearnerConfig:
     """Decay of a running (Polyak) average of the actor's weights that is the policy the agent acts with and is
     scored on, e.g. 0.999 (an average over about the last 1000 updates); 0: the actor itself (the paper). Training
     and model rollouts always use the actor itself."""
+    critic_layer_norm: bool = False
+    """Layer normalisation in the critics' hidden layers, which bounds how far Q can extrapolate off the data
+    (Ball et al. 2023, RLPD); off in the paper and in COMBO."""
     batch_size: int = 512
     """Transitions per critic batch (paper: 512)."""
     gamma: float = 0.99
@@ -178,6 +181,7 @@ class ComboLearner:
             critic_lr=config.lr,
             alpha_lr=config.lr,
             gamma=config.gamma,
+            critic_layer_norm=config.critic_layer_norm,
             precision=config.precision,
         )
         sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high))

@@ -85,7 +85,8 @@ class EnsembleMLP(nn.Module):
     """An MLP whose every layer is an :class:`EnsembleLinear`.
 
     A 2-D input ``(batch, in)`` is shared by every member; a 3-D input
-    ``(members, batch, in)`` gives each member its own batch.
+    ``(members, batch, in)`` gives each member its own batch. ``layer_norm`` normalises every hidden layer's
+    pre-activations (no learned scale or shift, so members share nothing).
     """
 
     def __init__(
@@ -96,10 +97,11 @@ class EnsembleMLP(nn.Module):
         hidden: int,
         layers: int,
         activation: type[nn.Module] = nn.ReLU,
+        layer_norm: bool = False,
     ):
         super().__init__()
         sizes = [in_features] + [hidden] * layers
-        self.members = members
+        self.members, self.layer_norm = members, layer_norm
         self.hidden = nn.ModuleList(EnsembleLinear(members, a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.out = EnsembleLinear(members, sizes[-1], out_features)
         self.activation = activation()
@@ -108,7 +110,10 @@ class EnsembleMLP(nn.Module):
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.members, -1, -1)
         for layer in self.hidden:
-            x = self.activation(layer(x))
+            x = layer(x)
+            if self.layer_norm:
+                x = nn.functional.layer_norm(x, x.shape[-1:])
+            x = self.activation(x)
         return self.out(x)
 
 

@@ -40,6 +40,8 @@ class SACConfig:
     """Polyak factor of the target critics."""
     init_alpha: float = 1.0
     """Initial entropy temperature."""
+    critic_layer_norm: bool = False
+    """Layer normalisation in the critics' hidden layers."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs the actor's and critics' layers under bfloat16 autocast (weights, optimiser state and
     losses stay float32); faster on CPUs with AMX and on GPUs."""
@@ -59,7 +61,9 @@ class SAC(nn.Module):
         super().__init__()
         self.config = config
         self.actor = SquashedGaussianActor(obs_dim, act_dim, config.hidden, config.layers, action_low, action_high)
-        self.critic = EnsembleMLP(2, obs_dim + act_dim, 1, config.hidden, config.layers)
+        self.critic = EnsembleMLP(
+            2, obs_dim + act_dim, 1, config.hidden, config.layers, layer_norm=config.critic_layer_norm
+        )
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(float(config.init_alpha)).log())
         self.target_entropy = -float(act_dim)

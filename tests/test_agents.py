@@ -288,3 +288,21 @@ def test_the_averaged_policy_trails_the_actor_and_is_what_the_agent_acts_with(mi
     online = torch.cat([p.flatten() for p in learner.sac.actor.parameters()])
     average = torch.cat([p.flatten() for p in learner.policy.parameters()])
     assert not torch.equal(online, average) and (online - average).abs().max() < 0.1
+
+
+def test_layer_norm_critics_stay_bounded_far_off_the_data():
+    """Without it a ReLU critic grows linearly with its input's scale; with it every hidden layer is normalised,
+    so ``|Q| <= sum |w_out| * sqrt(hidden) + |b_out|`` wherever the input lies."""
+    import torch
+
+    from offirl_bench.sac import SAC, SACConfig
+
+    far = 1000.0 * torch.randn(64, 14, generator=torch.Generator().manual_seed(0))
+    values = {}
+    for layer_norm in (False, True):
+        sac = SAC(11, 3, SACConfig(hidden=16, layers=2, critic_layer_norm=layer_norm))
+        sac.reset_parameters(torch.Generator().manual_seed(0))
+        values[layer_norm] = sac.q_values(far[:, :11], far[:, 11:]).abs().max().item()
+        out = sac.critic.out
+        bound = (out.weight.abs().sum(1).max() * 16**0.5 + out.bias.abs().max()).item()
+    assert values[True] <= bound < values[False]
