@@ -39,6 +39,7 @@ class IdleConfig:
         "clip_scale": POSITIVE,
         "target_tau": Bound(0, 1, low_open=True),
         "mixture": AT_LEAST_ONE,
+        "compose_from": Bound(0, 1, high_open=True),
     }
 
     hidden: int = 64
@@ -67,8 +68,36 @@ class IdleConfig:
     """What E is conditioned on. ``state``: ``E(s+, a+ | s)``, the paper's form, whose fixed point treats the data's
     action ``a_t`` as the policy's; ``state_action``: ``E(s+, a+ | s, a)`` as C-learning does, trained on the data's
     ``(s_t, a_t)`` and queried at ``a ~ pi(s)``, which is unbiased when ``D``'s actions are not the policy's."""
+    compose_from: float = 0.0
+    """0: E and G learn the occupancy of their own discount ``g`` (the paper). A discount ``g1 < g``: they learn
+    ``g1``'s occupancy, and ``g``'s is sampled by composing it (:func:`compose`): G, or E's resampling, applied
+    ``N ~ Geometric((1 - g) / (1 - g1))`` times, each from the last sample's state. A sum of ``N`` geometric
+    horizons of ``g1`` is a geometric horizon of ``g`` (the composition of gamma-models, Janner et al. 2020), so
+    the bootstrapped fixed point is ``g1``'s, whose positive term weighs ``1 - g1`` instead of ``1 - g``. A ``g1``
+    at or above ``g`` changes nothing."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
+
+
+PairSampler = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+
+
+@torch.no_grad()
+def compose(
+    sample: PairSampler, s: torch.Tensor, continue_probability: float, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(s+, a+)`` after ``N`` applications of ``sample`` (raw states to raw pairs), each from the last sample's
+    state, where after every application a row goes on with ``continue_probability``: ``N ~ Geometric(1 -
+    continue_probability)``. At 0, one application and no random draw."""
+    s_plus, a_plus = sample(s)
+    if continue_probability <= 0:
+        return s_plus, a_plus
+    going_on = torch.rand(len(s), generator=generator, device=s.device) < continue_probability
+    while going_on.any():
+        rows = going_on.nonzero().squeeze(1)
+        s_plus[rows], a_plus[rows] = sample(s_plus[rows])
+        going_on[rows] = torch.rand(len(rows), generator=generator, device=s.device) < continue_probability
+    return s_plus, a_plus
 
 
 class Idle(nn.Module):
@@ -99,8 +128,11 @@ class Idle(nn.Module):
         self.register_buffer("act_std", act_std.float().clamp_min(1e-6))
         self.e_opt = fused_adam(self.evaluator.parameters(), config.lr)
         self.g_opt = fused_adam(self.generator_net.parameters(), config.lr)
-        self.discount = discount
-        self.max_weight = config.clip_scale / (1.0 - discount)
+        self.discount = config.compose_from if 0 < config.compose_from < discount else discount
+        """The discount E and G learn (``compose_from`` when it is below the occupancy's)."""
+        self.continue_probability = (discount - self.discount) / (1.0 - self.discount)
+        """:func:`compose`'s: 0 when E and G learn the occupancy's own discount."""
+        self.max_weight = config.clip_scale / (1.0 - self.discount)
 
     def _pair(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
         return torch.cat([(s_plus - self.obs_mean) / self.obs_std, (a_plus - self.act_mean) / self.act_std], -1)
@@ -164,10 +196,13 @@ class Idle(nn.Module):
 
     @torch.no_grad()
     def generate(self, s: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Samples ``(s+, a+) ~ G(s)`` in raw units."""
-        pair = self._sample_pair(s, generator)
-        s_plus, a_plus = pair.split([self.obs_dim, self.act_dim], -1)
-        return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
+        """Samples ``(s+, a+)`` of the occupancy in raw units: ``G(s)``, composed when ``compose_from`` is set."""
+
+        def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            s_plus, a_plus = self._sample_pair(states, generator).split([self.obs_dim, self.act_dim], -1)
+            return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
+
+        return compose(once, s, self.continue_probability, generator)
 
     def update(
         self, batch: dict[str, torch.Tensor], policy: PolicySampler, generator: torch.Generator | None = None

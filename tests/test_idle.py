@@ -163,3 +163,46 @@ def test_a_target_copy_of_e_and_a_mixture_generator_keep_the_closed_form():
         truth = true_occupancy_samples(s0, 3000, rng, g)
         assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
         assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
+
+
+def exact_occupancy_sampler(g: float, generator: torch.Generator):
+    """``(s+, a+) ~ rho_g(. | s)`` of the linear-Gaussian system, drawn exactly for a batch of raw states."""
+
+    def sample(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        k = (torch.rand(s.shape, generator=generator).log() / np.log(g)).floor() + 1  # steps: Geometric(1 - g)
+        mean, var = C**k * s, Q * (1 - C ** (2 * k)) / (1 - C**2)
+        s_plus = mean + var.sqrt() * torch.randn(s.shape, generator=generator)
+        return s_plus, K * s_plus
+
+    return sample
+
+
+def test_composing_an_exact_short_horizon_occupancy_gives_the_long_one():
+    """``N ~ Geometric((1 - g) / (1 - g1))`` applications of the exact ``g1 = 0.5`` occupancy are ``g = 0.95``'s."""
+    from baselines.idle import compose
+
+    generator = torch.Generator().manual_seed(0)
+    g1, g = 0.5, 0.95
+    rng = np.random.default_rng(2)
+    for s0 in (-2.0, 2.0):
+        s_plus, _ = compose(exact_occupancy_sampler(g1, generator), torch.full((20_000, 1), s0), 0.9, generator)
+        truth = true_occupancy_samples(s0, 20_000, rng, g)
+        assert s_plus.mean().item() == pytest.approx(truth.mean(), abs=0.02)
+        assert s_plus.std().item() == pytest.approx(truth.std(), rel=0.03)
+        single, _ = exact_occupancy_sampler(g1, generator)(torch.full((20_000, 1), s0))
+        assert abs(single.mean().item() - truth.mean()) > 0.3, "one application alone must be far from g's"
+
+
+def test_an_idle_learnt_at_a_short_discount_and_composed_matches_the_long_occupancy():
+    """``compose_from=0.5``: E and G learn ``g1 = 0.5`` (their clip and fixed point are ``g1``'s), and
+    ``generate`` at ``g = 0.9`` matches the closed form."""
+    g = 0.9
+    idle, generator = trained_idle(g, "weighted_mle", compose_from=0.5)
+    assert idle.discount == 0.5 and idle.continue_probability == pytest.approx(0.8)
+    assert ratio_correlation(idle, 0.5, np.random.default_rng(1)) > 0.8
+    rng = np.random.default_rng(2)
+    for s0 in (-1.5, 1.5):
+        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
+        truth = true_occupancy_samples(s0, 3000, rng, g)
+        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
+        assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)

@@ -27,12 +27,13 @@ import io
 import itertools
 import json
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from baselines.idle import IdleConfig, idle_batch, make_idle
+from baselines.idle import IdleConfig, compose, idle_batch, make_idle
 from baselines.mujoco_state import set_state_from_obs
 from offirl_bench.config import check_config, parse_overrides
 from offirl_bench.data import load_offline_data
@@ -115,10 +116,21 @@ def successor_pairs(data, start_index: np.ndarray, actor) -> np.ndarray:
 
 
 @torch.no_grad()
-def resampled_pairs(idle, starts: torch.Tensor, actions, pool: torch.Tensor, generator) -> np.ndarray:
-    """One pair per start state, drawn from ``pool`` (raw ``concat(s, a)`` rows) with probability ``∝ E / (1 - E)``.
+def resampled_pairs(idle, starts: torch.Tensor, policy, pool: torch.Tensor, generator) -> np.ndarray:
+    """One pair per start state, drawn from ``pool`` (raw ``concat(s, a)`` rows) with probability ``∝ E / (1 - E)``,
+    composed as the generator is when Idle has ``compose_from`` (:func:`baselines.idle.compose`).
 
-    ``actions`` are the policy's actions at the start states (used by an Idle conditioned on them)."""
+    ``policy`` maps states to the policy's actions there (used by an Idle conditioned on them)."""
+
+    def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return resample_once(idle, states, policy(states), pool, generator)
+
+    s_plus, a_plus = compose(once, starts, idle.continue_probability, generator)
+    return torch.cat([s_plus, a_plus], -1).numpy()
+
+
+def resample_once(idle, starts: torch.Tensor, actions, pool: torch.Tensor, generator) -> tuple[torch.Tensor, ...]:
+    """For each start state, one ``(s+, a+)`` of ``pool`` drawn with probability ``∝ E / (1 - E)``."""
     s_plus, a_plus = pool.split([idle.obs_dim, idle.act_dim], -1)
     n, m = len(starts), len(pool)
     # log-odds of every (start, pool pair): (n * m,), reshaped to one row per start state
@@ -126,7 +138,7 @@ def resampled_pairs(idle, starts: torch.Tensor, actions, pool: torch.Tensor, gen
         starts.repeat_interleave(m, 0), s_plus.repeat(n, 1), a_plus.repeat(n, 1), actions.repeat_interleave(m, 0)
     ).view(n, m)
     choice = torch.multinomial(torch.softmax(log_odds, 1), 1, generator=generator).squeeze(1)
-    return pool[choice].numpy()
+    return s_plus[choice], a_plus[choice]
 
 
 @dataclass
@@ -229,8 +241,8 @@ class IdleRun:
         """The generator's and the E-resampled pairs' MMD to the truth."""
         s_plus, a_plus = self.idle.generate(self.starts, self.measuring)
         generated = torch.cat([s_plus, a_plus], -1).numpy() / self.scale
-        actions = self.policy_sample(self.starts, self.measuring)
-        resampled = resampled_pairs(self.idle, self.starts, actions, self.pool, self.measuring) / self.scale
+        policy = partial(self.policy_sample, generator=self.measuring)
+        resampled = resampled_pairs(self.idle, self.starts, policy, self.pool, self.measuring) / self.scale
         return {"mmd": mmd_squared(generated, truth), "resampled_mmd": mmd_squared(resampled, truth)}
 
     def train(self, truth: np.ndarray, updates: int, eval_every: int, desc: str) -> list[dict]:
