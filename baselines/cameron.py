@@ -130,7 +130,7 @@ class CAMERON(LearnedCostAgent):
         self.generator = self.start_learner(data, logger, with_reward=False)
         self.learned_cost = LearnedCost(self.dims, self.config, self.generator)
         self.idle = {
-            name: make_idle(self.learner.real, discount, self.config.idle, self.generator)
+            name: make_idle(self.learner.real, discount, self.config.idle, self.generator, self.learner.terminated)
             for name, discount in (("gamma", self.config.learner.gamma), ("eta", self.config.eta))
         }
         shapes = {"obs": (data.obs_dim,), "action": (data.act_dim,)}

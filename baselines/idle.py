@@ -84,20 +84,28 @@ PairSampler = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 @torch.no_grad()
 def compose(
-    sample: PairSampler, s: torch.Tensor, continue_probability: float, generator: torch.Generator | None = None
+    sample: PairSampler,
+    s: torch.Tensor,
+    continue_probability: float,
+    generator: torch.Generator | None = None,
+    terminated: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(s+, a+)`` after ``N`` applications of ``sample`` (raw states to raw pairs), each from the last sample's
     state, where after every application a row goes on with ``continue_probability``: ``N ~ Geometric(1 -
-    continue_probability)``. At 0, one application and no random draw."""
+    continue_probability)``. At 0, one application and no random draw. A row whose sample is a terminal state
+    (``terminated``) stays there, as an episode ends at its terminal state."""
     s_plus, a_plus = sample(s)
     if continue_probability <= 0:
         return s_plus, a_plus
     going_on = torch.rand(len(s), generator=generator, device=s.device) < continue_probability
-    while going_on.any():
+    while True:
+        if terminated is not None:
+            going_on &= ~terminated(s_plus)
+        if not going_on.any():
+            return s_plus, a_plus
         rows = going_on.nonzero().squeeze(1)
         s_plus[rows], a_plus[rows] = sample(s_plus[rows])
         going_on[rows] = torch.rand(len(rows), generator=generator, device=s.device) < continue_probability
-    return s_plus, a_plus
 
 
 class Idle(nn.Module):
@@ -133,6 +141,8 @@ class Idle(nn.Module):
         self.continue_probability = (discount - self.discount) / (1.0 - self.discount)
         """:func:`compose`'s: 0 when E and G learn the occupancy's own discount."""
         self.max_weight = config.clip_scale / (1.0 - self.discount)
+        self.terminated: Callable[[torch.Tensor], torch.Tensor] | None = None
+        """The environment's termination rule on raw states, where :func:`compose` needs one (:func:`make_idle`)."""
 
     def _pair(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
         return torch.cat([(s_plus - self.obs_mean) / self.obs_std, (a_plus - self.act_mean) / self.act_std], -1)
@@ -202,7 +212,7 @@ class Idle(nn.Module):
             s_plus, a_plus = self._sample_pair(states, generator).split([self.obs_dim, self.act_dim], -1)
             return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
 
-        return compose(once, s, self.continue_probability, generator)
+        return compose(once, s, self.continue_probability, generator, self.terminated)
 
     def update(
         self, batch: dict[str, torch.Tensor], policy: PolicySampler, generator: torch.Generator | None = None
@@ -280,13 +290,18 @@ def idle_batch(tensors: dict[str, torch.Tensor], batch_size: int, generator: tor
 
 
 def make_idle(
-    data_tensors: dict[str, torch.Tensor], discount: float, config: IdleConfig, generator: torch.Generator
+    data_tensors: dict[str, torch.Tensor],
+    discount: float,
+    config: IdleConfig,
+    generator: torch.Generator,
+    terminated: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> Idle:
     """An Idle learner of the occupancy of ``discount``, standardised on the data's states and actions, its weights
-    drawn from ``generator``."""
+    drawn from ``generator``; ``terminated``, the environment's termination rule, ends composed samples."""
     obs, action = data_tensors["obs"], data_tensors["action"]
     stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
     idle = init_parameters(Idle(obs.shape[1], action.shape[1], discount, config, *stats).to(obs.device), generator)
     if idle.evaluator_target is not None:
         idle.evaluator_target.load_state_dict(idle.evaluator.state_dict())
+    idle.terminated = terminated
     return idle

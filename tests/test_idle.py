@@ -206,3 +206,14 @@ def test_an_idle_learnt_at_a_short_discount_and_composed_matches_the_long_occupa
         truth = true_occupancy_samples(s0, 3000, rng, g)
         assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
         assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
+
+
+def test_a_composed_sample_stays_at_the_terminal_state_it_reaches():
+    from baselines.idle import compose
+
+    def step(s):  # one state further each application
+        return s + 1, torch.zeros_like(s)
+
+    generator = torch.Generator().manual_seed(0)
+    s_plus, _ = compose(step, torch.zeros(2000, 1), 0.99, generator, terminated=lambda s: (s >= 3).squeeze(-1))
+    assert s_plus.max().item() == 3 and (s_plus == 3).float().mean().item() > 0.95

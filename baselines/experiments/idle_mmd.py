@@ -35,6 +35,7 @@ import torch
 
 from baselines.idle import IdleConfig, compose, idle_batch, make_idle
 from baselines.mujoco_state import set_state_from_obs
+from baselines.termination import termination_fn
 from offirl_bench.config import check_config, parse_overrides
 from offirl_bench.data import load_offline_data
 from offirl_bench.dataset_builder import suite_datasets_dir
@@ -125,7 +126,7 @@ def resampled_pairs(idle, starts: torch.Tensor, policy, pool: torch.Tensor, gene
     def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return resample_once(idle, states, policy(states), pool, generator)
 
-    s_plus, a_plus = compose(once, starts, idle.continue_probability, generator)
+    s_plus, a_plus = compose(once, starts, idle.continue_probability, generator, idle.terminated)
     return torch.cat([s_plus, a_plus], -1).numpy()
 
 
@@ -195,7 +196,7 @@ def run_experiment(
                 config = IdleConfig(generator_loss=loss, **(idle_overrides or {}))
                 setting = {"policy": policy["name"], "policy_return": policy["return"], "discount": discount}
                 starts_t = torch.as_tensor(data.obs[start_index])
-                run = IdleRun(real, actor, discount, config, starts_t, pool, scale, seed)
+                run = IdleRun(real, actor, discount, config, starts_t, pool, scale, seed, termination_fn(task.env_id))
                 rows += [
                     {**setting, "generator_loss": loss, **point, **truth_columns(truth)}
                     for point in run.train(
@@ -225,10 +226,12 @@ def truth_columns(truth: Truth) -> dict:
 class IdleRun:
     """One Idle learner trained on ``D`` for one policy, measured against the truth every ``eval_every`` updates."""
 
-    def __init__(self, real, actor, discount: float, config: IdleConfig, starts, pool, scale: np.ndarray, seed: int):
+    def __init__(
+        self, real, actor, discount: float, config: IdleConfig, starts, pool, scale: np.ndarray, seed: int, terminated
+    ):
         self.generator = torch.Generator().manual_seed(seed)  # training's draws
         self.measuring = torch.Generator().manual_seed(seed + 1)  # the measurements', so they leave training alone
-        self.idle = make_idle(real, discount, config, self.generator)
+        self.idle = make_idle(real, discount, config, self.generator, terminated)
         self.real, self.actor, self.config = real, actor, config
         self.starts, self.pool, self.scale = starts, pool, scale
 
