@@ -59,6 +59,10 @@ class LearnerConfig:
     """Transitions per critic batch (paper: 512)."""
     gamma: float = 0.99
     """Discount factor."""
+    tau: float = 0.005
+    """Polyak factor of the target critics per update (SAC's and COMBO's 0.005). Q's targets move about ``tau``
+    of the way per update, so a value ``1 / (1 - gamma)`` steps deep takes on the order of
+    ``1 / ((1 - gamma) * tau)`` updates to settle."""
     real_fraction: float = 0.5
     """Fraction ``f`` of each batch drawn from the data; the rest from model rollouts."""
     expert_fraction: float = -1.0
@@ -93,6 +97,7 @@ class LearnerConfig:
         "actor_lr": Bound(-1),
         "policy_average": Bound(0, 1, high_open=True),
         "gamma": DISCOUNT,
+        "tau": Bound(0, 1, low_open=True),
         "real_fraction": FRACTION,
         "beta": Bound(-1),
         "expert_fraction": Bound(-1, 1),
@@ -181,6 +186,7 @@ class ComboLearner:
             critic_lr=config.lr,
             alpha_lr=config.lr,
             gamma=config.gamma,
+            tau=config.tau,
             critic_layer_norm=config.critic_layer_norm,
             precision=config.precision,
         )
