@@ -75,6 +75,16 @@ def ratio_correlation(idle, g: float, rng) -> float:
     return np.corrcoef(predicted, true_log_ratio(s, s_plus, g).reshape(-1))[0, 1]
 
 
+def assert_generates_the_occupancy(idle, generator, g: float, starts: tuple[float, ...]) -> None:
+    """G's samples from each start state have the closed-form occupancy's mean (within 0.15) and spread (25%)."""
+    rng = np.random.default_rng(2)
+    for s0 in starts:
+        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
+        truth = true_occupancy_samples(s0, 3000, rng, g)
+        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
+        assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
+
+
 def test_evaluation_odds_track_the_occupancy_ratio_under_the_adversarial_generator():
     idle, _ = trained_idle(0.8, "adversarial")
     assert ratio_correlation(idle, 0.8, np.random.default_rng(1)) > 0.8, "E/(1-E) must track rho/P_D"
@@ -84,12 +94,7 @@ def test_weighted_mle_generator_and_its_odds_match_the_occupancy():
     g = 0.5
     idle, generator = trained_idle(g, "weighted_mle")
     assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8, "E/(1-E) must track rho/P_D"
-    rng = np.random.default_rng(2)
-    for s0 in (-1.5, 0.0, 1.5):
-        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
-        truth = true_occupancy_samples(s0, 3000, rng, g)
-        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
-        assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
+    assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
 
 
 def test_state_action_conditioning_learns_the_target_policys_occupancy_from_off_policy_data():
@@ -157,12 +162,7 @@ def test_a_target_copy_of_e_and_a_mixture_generator_keep_the_closed_form():
     g = 0.5
     idle, generator = trained_idle(g, "weighted_mle", target_tau=0.05, mixture=3)
     assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8
-    rng = np.random.default_rng(2)
-    for s0 in (-1.5, 1.5):
-        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
-        truth = true_occupancy_samples(s0, 3000, rng, g)
-        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
-        assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
+    assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 1.5))
 
 
 def exact_occupancy_sampler(g: float, generator: torch.Generator):
@@ -200,12 +200,7 @@ def test_an_idle_learnt_at_a_short_discount_and_composed_matches_the_long_occupa
     idle, generator = trained_idle(g, "weighted_mle", compose_from=0.5)
     assert idle.discount == 0.5 and idle.continue_probability == pytest.approx(0.8)
     assert ratio_correlation(idle, 0.5, np.random.default_rng(1)) > 0.8
-    rng = np.random.default_rng(2)
-    for s0 in (-1.5, 1.5):
-        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
-        truth = true_occupancy_samples(s0, 3000, rng, g)
-        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
-        assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
+    assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 1.5))
 
 
 def test_a_composed_sample_stays_at_the_terminal_state_it_reaches():
