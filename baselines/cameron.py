@@ -23,6 +23,7 @@ from baselines.idle import IdleConfig, idle_batch, make_idle
 from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE
 from offirl_bench.data import OfflineData
+from offirl_bench.errors import UserError
 from offirl_bench.logger import Logger
 
 SOURCES = ("f_A", "f_B", "f_D")
@@ -127,10 +128,15 @@ class CAMERON(LearnedCostAgent):
         """Algorithm 2 (``docs/ALGORITHMS.md``, "CAMERON"): the dynamics ensemble and the learner, two Idle
         learners (``gamma``, ``eta``), the cost and its replay buffer; then, each iteration, the appendix's steps
         1 to 6."""
+        if self.config.idle.compose_from > 0:
+            raise UserError(
+                "idle.compose_from is not supported by CAMERON yet: mu_Rollout resamples by E_gamma's odds, "
+                "which would then be the shorter discount's"
+            )
         self.generator = self.start_learner(data, logger, with_reward=False)
         self.learned_cost = LearnedCost(self.dims, self.config, self.generator)
         self.idle = {
-            name: make_idle(self.learner.real, discount, self.config.idle, self.generator, self.learner.terminated)
+            name: make_idle(self.learner.real, discount, self.config.idle, self.generator)
             for name, discount in (("gamma", self.config.learner.gamma), ("eta", self.config.eta))
         }
         shapes = {"obs": (data.obs_dim,), "action": (data.act_dim,)}

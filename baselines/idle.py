@@ -121,7 +121,9 @@ class Idle(nn.Module):
         obs_std: torch.Tensor,
         act_mean: torch.Tensor,
         act_std: torch.Tensor,
+        terminated: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ):
+        """``terminated``, the environment's termination rule on raw states, ends composed samples."""
         super().__init__()
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
         condition_dim = obs_dim + (act_dim if config.condition == "state_action" else 0)
@@ -141,8 +143,7 @@ class Idle(nn.Module):
         self.continue_probability = (discount - self.discount) / (1.0 - self.discount)
         """:func:`compose`'s: 0 when E and G learn the occupancy's own discount."""
         self.max_weight = config.clip_scale / (1.0 - self.discount)
-        self.terminated: Callable[[torch.Tensor], torch.Tensor] | None = None
-        """The environment's termination rule on raw states, where :func:`compose` needs one (:func:`make_idle`)."""
+        self.terminated = terminated
 
     def _pair(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
         return torch.cat([(s_plus - self.obs_mean) / self.obs_std, (a_plus - self.act_mean) / self.act_std], -1)
@@ -300,8 +301,8 @@ def make_idle(
     drawn from ``generator``; ``terminated``, the environment's termination rule, ends composed samples."""
     obs, action = data_tensors["obs"], data_tensors["action"]
     stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
-    idle = init_parameters(Idle(obs.shape[1], action.shape[1], discount, config, *stats).to(obs.device), generator)
+    idle = Idle(obs.shape[1], action.shape[1], discount, config, *stats, terminated=terminated)
+    idle = init_parameters(idle.to(obs.device), generator)
     if idle.evaluator_target is not None:
         idle.evaluator_target.load_state_dict(idle.evaluator.state_dict())
-    idle.terminated = terminated
     return idle

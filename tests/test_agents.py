@@ -306,3 +306,11 @@ def test_layer_norm_critics_stay_bounded_far_off_the_data():
         out = sac.critic.out
         bound = (out.weight.abs().sum(1).max() * 16**0.5 + out.bias.abs().max()).item()
     assert values[True] <= bound < values[False]
+
+
+def test_cameron_refuses_a_composed_idle_before_any_work(mixed_data, tmp_path):
+    cls = resolve_agent("cameron")
+    agent = cls(make_config(cls.Config, "smoke", ["idle.compose_from=0.5"]), seed=0, device="cpu")
+    with pytest.raises(UserError, match="idle.compose_from is not supported by CAMERON"):
+        agent.fit(mixed_data[False], logger=Logger(tmp_path, quiet=True))
+    assert not list(tmp_path.glob("*.csv")), "nothing is written before the refusal"
