@@ -180,8 +180,8 @@ class CAMERON(LearnedCostAgent):
         """``s0`` from episode starts, ``(s, a) ~ G_gamma(s0)``, ``(s+, a+) ~ G_eta(s)``."""
         g = self.generator
         idx = torch.randint(len(self.starts), (self.config.cost_samples,), generator=g, device=self.device)
-        s, _ = self.idle["gamma"].generate(self.starts[idx], g)
-        s_plus, a_plus = self.idle["eta"].generate(s, g)
+        s, _ = self.idle["gamma"].generate(self.starts[idx], g, policy=self.policy_sample)
+        s_plus, a_plus = self.idle["eta"].generate(s, g, policy=self.policy_sample)
         return {"obs": s_plus, "action": a_plus}
 
     @torch.no_grad()

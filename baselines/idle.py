@@ -40,6 +40,7 @@ class IdleConfig:
         "target_tau": Bound(0, 1, low_open=True),
         "mixture": AT_LEAST_ONE,
         "compose_from": Bound(0, 1, high_open=True),
+        "resample_pool": AT_LEAST_ONE,
     }
 
     hidden: int = 64
@@ -75,11 +76,26 @@ class IdleConfig:
     horizons of ``g1`` is a geometric horizon of ``g`` (the composition of gamma-models, Janner et al. 2020), so
     the bootstrapped fixed point is ``g1``'s, whose positive term weighs ``1 - g1`` instead of ``1 - g``. A ``g1``
     at or above ``g`` changes nothing."""
+    sample_by: Literal["generator", "resampling"] = "generator"
+    """How :meth:`Idle.generate` draws ``(s+, a+)`` from a state. ``generator``: from G (the paper). ``resampling``:
+    one pair of a fresh pool of ``resample_pool`` pairs of ``D``, drawn with probability ``∝ E / (1 - E)``
+    (self-normalised importance resampling, which the paper's appendix calls equivalent to sampling G). It asks
+    nothing of G's family, so it can follow an occupancy that a diagonal Gaussian cannot; G is still trained,
+    since E's adversarial term takes G's samples."""
+    resample_pool: int = 4096
+    """Pairs of ``D`` in the pool of each ``resampling`` draw."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
 
 PairSampler = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+RESAMPLING_ROWS = 1 << 20
+"""Most (state, pool pair) rows one evaluator call of :meth:`Idle.resample` takes; more states go in chunks."""
+
+
+def learned_discount(config: IdleConfig, discount: float) -> float:
+    """The discount E and G learn for the occupancy of ``discount``: ``compose_from`` when it is below it."""
+    return config.compose_from if 0 < config.compose_from < discount else discount
 
 
 @torch.no_grad()
@@ -122,8 +138,10 @@ class Idle(nn.Module):
         act_mean: torch.Tensor,
         act_std: torch.Tensor,
         terminated: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        data: tuple[torch.Tensor, torch.Tensor] | None = None,
     ):
-        """``terminated``, the environment's termination rule on raw states, ends composed samples."""
+        """``terminated``, the environment's termination rule on raw states, ends composed samples; ``data``, the
+        raw states and actions of ``D``, is where ``sample_by=resampling`` draws its pools."""
         super().__init__()
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
         condition_dim = obs_dim + (act_dim if config.condition == "state_action" else 0)
@@ -138,12 +156,21 @@ class Idle(nn.Module):
         self.register_buffer("act_std", act_std.float().clamp_min(1e-6))
         self.e_opt = fused_adam(self.evaluator.parameters(), config.lr)
         self.g_opt = fused_adam(self.generator_net.parameters(), config.lr)
-        self.discount = config.compose_from if 0 < config.compose_from < discount else discount
+        self.discount = learned_discount(config, discount)
         """The discount E and G learn (``compose_from`` when it is below the occupancy's)."""
-        self.continue_probability = (discount - self.discount) / (1.0 - self.discount)
+        self.continue_probability = self.continuation(discount)
         """:func:`compose`'s: 0 when E and G learn the occupancy's own discount."""
         self.max_weight = config.clip_scale / (1.0 - self.discount)
         self.terminated = terminated
+        if config.sample_by == "resampling" and data is None:
+            raise ValueError("an Idle that samples by resampling needs the data's states and actions")
+        self.data = data
+
+    def continuation(self, discount: float) -> float:
+        """:func:`compose`'s continue probability for the occupancy of ``discount``, at or above the learnt one."""
+        if discount < self.discount:
+            raise ValueError(f"an Idle that learnt g = {self.discount} cannot sample the occupancy of g = {discount}")
+        return (discount - self.discount) / (1.0 - self.discount)
 
     def _pair(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
         return torch.cat([(s_plus - self.obs_mean) / self.obs_std, (a_plus - self.act_mean) / self.act_std], -1)
@@ -206,14 +233,67 @@ class Idle(nn.Module):
         return loss
 
     @torch.no_grad()
-    def generate(self, s: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Samples ``(s+, a+)`` of the occupancy in raw units: ``G(s)``, composed when ``compose_from`` is set."""
+    def generate(
+        self,
+        s: torch.Tensor,
+        generator: torch.Generator | None = None,
+        discount: float | None = None,
+        policy: PolicySampler | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Samples ``(s+, a+)`` of the occupancy of ``discount`` (by default Idle's own) in raw units: ``G(s)``, or
+        with ``sample_by=resampling`` :meth:`resampled` from a fresh pool of ``D``, composed when ``compose_from``
+        is set. ``policy`` gives the policy's actions at the states, which resampling by an Idle conditioned on
+        ``state_action`` needs."""
+        if self.config.sample_by == "resampling":
+            obs, action = self.data
+            rows = torch.randint(len(obs), (self.config.resample_pool,), generator=generator, device=obs.device)
+            return self.resampled(s, torch.cat([obs[rows], action[rows]], -1), policy, generator, discount)
 
         def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             s_plus, a_plus = self._sample_pair(states, generator).split([self.obs_dim, self.act_dim], -1)
             return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
 
-        return compose(once, s, self.continue_probability, generator, self.terminated)
+        return compose(once, s, self._continuation(discount), generator, self.terminated)
+
+    @torch.no_grad()
+    def resampled(
+        self,
+        s: torch.Tensor,
+        pool: torch.Tensor,
+        policy: PolicySampler | None = None,
+        generator: torch.Generator | None = None,
+        discount: float | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Samples ``(s+, a+)`` of the occupancy of ``discount`` (by default Idle's own): :meth:`resample` from
+        ``pool`` (raw ``concat(s, a)`` rows), composed when ``compose_from`` is set."""
+
+        def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            actions = policy(states) if self.config.condition == "state_action" else None
+            return self.resample(states, actions, pool, generator)
+
+        return compose(once, s, self._continuation(discount), generator, self.terminated)
+
+    @torch.no_grad()
+    def resample(
+        self, s: torch.Tensor, a: torch.Tensor | None, pool: torch.Tensor, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """For each raw state (and the policy's action there), one ``(s+, a+)`` of ``pool`` drawn with probability
+        ``∝ E / (1 - E)``: self-normalised importance resampling by E's odds."""
+        s_plus, a_plus = pool.split([self.obs_dim, self.act_dim], -1)
+        pairs, m = self._pair(s_plus, a_plus), len(pool)
+        chunk, choices = max(1, RESAMPLING_ROWS // m), []
+        for start in range(0, len(s), chunk):
+            states = s[start : start + chunk]
+            actions = None if a is None else a[start : start + chunk].repeat_interleave(m, 0)
+            # log-odds of every (state, pool pair), one row per state
+            log_odds = self.logits(states.repeat_interleave(m, 0), pairs.repeat(len(states), 1), actions)
+            probabilities = torch.softmax(log_odds.view(len(states), m), 1)
+            choices.append(torch.multinomial(probabilities, 1, generator=generator).squeeze(1))
+        choice = torch.cat(choices)
+        return s_plus[choice], a_plus[choice]
+
+    def _continuation(self, discount: float | None) -> float:
+        return self.continue_probability if discount is None else self.continuation(discount)
 
     def update(
         self, batch: dict[str, torch.Tensor], policy: PolicySampler, generator: torch.Generator | None = None
@@ -301,7 +381,7 @@ def make_idle(
     drawn from ``generator``; ``terminated``, the environment's termination rule, ends composed samples."""
     obs, action = data_tensors["obs"], data_tensors["action"]
     stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
-    idle = Idle(obs.shape[1], action.shape[1], discount, config, *stats, terminated=terminated)
+    idle = Idle(obs.shape[1], action.shape[1], discount, config, *stats, terminated=terminated, data=(obs, action))
     idle = init_parameters(idle.to(obs.device), generator)
     if idle.evaluator_target is not None:
         idle.evaluator_target.load_state_dict(idle.evaluator.state_dict())

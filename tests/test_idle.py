@@ -165,6 +165,29 @@ def test_a_target_copy_of_e_and_a_mixture_generator_keep_the_closed_form():
     assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 1.5))
 
 
+def test_resampling_the_data_by_e_odds_generates_the_occupancy():
+    """``sample_by=resampling``: pairs of ``D`` drawn by E's odds follow the closed-form occupancy (G unused)."""
+    g = 0.5
+    idle, generator = trained_idle(g, "weighted_mle", sample_by="resampling")
+    assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
+    pool = torch.cat([idle.data[0][:4096], idle.data[1][:4096]], -1)
+    s_plus, _ = idle.resampled(torch.full((3000, 1), 1.5), pool, generator=generator)
+    assert s_plus.mean().item() == pytest.approx(
+        true_occupancy_samples(1.5, 3000, np.random.default_rng(3), g).mean(), abs=0.15
+    )
+
+
+def test_one_composed_learner_serves_every_discount_above_its_own():
+    from baselines.experiments.idle_mmd import discounts_by_learner
+
+    assert discounts_by_learner(IdleConfig(compose_from=0.9), [0.9, 0.99]) == [[0.9, 0.99]]
+    assert discounts_by_learner(IdleConfig(), [0.9, 0.99]) == [[0.9], [0.99]]
+    idle, _ = trained_idle(0.99, "weighted_mle", updates=1, compose_from=0.5)
+    assert idle.continuation(0.5) == 0 and idle.continuation(0.9) == pytest.approx(0.8)
+    with pytest.raises(ValueError, match="cannot sample"):
+        idle.continuation(0.3)
+
+
 def exact_occupancy_sampler(g: float, generator: torch.Generator):
     """``(s+, a+) ~ rho_g(. | s)`` of the linear-Gaussian system, drawn exactly for a batch of raw states."""
 

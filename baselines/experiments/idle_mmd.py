@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from baselines.idle import IdleConfig, compose, idle_batch, make_idle
+from baselines.idle import IdleConfig, idle_batch, learned_discount, make_idle
 from baselines.mujoco_state import set_state_from_obs
 from baselines.termination import termination_fn
 from offirl_bench.config import check_config, parse_overrides
@@ -116,32 +116,6 @@ def successor_pairs(data, start_index: np.ndarray, actor) -> np.ndarray:
     return np.asarray([np.concatenate([s, _sample(actor, s)]) for s in next_obs])
 
 
-@torch.no_grad()
-def resampled_pairs(idle, starts: torch.Tensor, policy, pool: torch.Tensor, generator) -> np.ndarray:
-    """One pair per start state, drawn from ``pool`` (raw ``concat(s, a)`` rows) with probability ``∝ E / (1 - E)``,
-    composed as the generator is when Idle has ``compose_from`` (:func:`baselines.idle.compose`).
-
-    ``policy`` maps states to the policy's actions there (used by an Idle conditioned on them)."""
-
-    def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return resample_once(idle, states, policy(states), pool, generator)
-
-    s_plus, a_plus = compose(once, starts, idle.continue_probability, generator, idle.terminated)
-    return torch.cat([s_plus, a_plus], -1).numpy()
-
-
-def resample_once(idle, starts: torch.Tensor, actions, pool: torch.Tensor, generator) -> tuple[torch.Tensor, ...]:
-    """For each start state, one ``(s+, a+)`` of ``pool`` drawn with probability ``∝ E / (1 - E)``."""
-    s_plus, a_plus = pool.split([idle.obs_dim, idle.act_dim], -1)
-    n, m = len(starts), len(pool)
-    # log-odds of every (start, pool pair): (n * m,), reshaped to one row per start state
-    log_odds = idle.log_ratio(
-        starts.repeat_interleave(m, 0), s_plus.repeat(n, 1), a_plus.repeat(n, 1), actions.repeat_interleave(m, 0)
-    ).view(n, m)
-    choice = torch.multinomial(torch.softmax(log_odds, 1), 1, generator=generator).squeeze(1)
-    return s_plus[choice], a_plus[choice]
-
-
 @dataclass
 class Truth:
     """The real on-policy future pairs of one (policy, discount) and the baselines that need no Idle."""
@@ -176,6 +150,7 @@ def run_experiment(
 ) -> Path:
     """Train Idle for every (policy, discount, generator loss), writing ``<task>.csv`` and ``<task>.png``."""
     task = get_task(task_id)
+    policies_order = {p["name"]: i for i, p in enumerate(policies)}
     data = load_offline_data(task).all()
     real = {
         "obs": torch.as_tensor(data.obs),
@@ -187,22 +162,23 @@ def run_experiment(
     rng = np.random.default_rng(seed)
     start_index = rng.choice(len(data.obs), starts, replace=False)
     pool = torch.as_tensor(data_marginal_pairs(data, RESAMPLING_POOL, rng), dtype=torch.float32)
+    starts_t = torch.as_tensor(data.obs[start_index])
     rows = []
     for policy in policies:
         actor, _ = load_actor(policy["path"])
-        for discount in discounts:
-            truth = measure_truth(task, data, actor, start_index, discount, scale, seed)
-            for loss in generator_losses:
-                config = IdleConfig(generator_loss=loss, **(idle_overrides or {}))
-                setting = {"policy": policy["name"], "policy_return": policy["return"], "discount": discount}
-                starts_t = torch.as_tensor(data.obs[start_index])
-                run = IdleRun(real, actor, discount, config, starts_t, pool, scale, seed, termination_fn(task.env_id))
-                rows += [
-                    {**setting, "generator_loss": loss, **point, **truth_columns(truth)}
-                    for point in run.train(
-                        truth.pairs, updates, eval_every, f"Idle {policy['name']} g={discount} {loss}"
-                    )
-                ]
+        truths = {d: measure_truth(task, data, actor, start_index, d, scale, seed) for d in discounts}
+        for loss in generator_losses:
+            config = IdleConfig(generator_loss=loss, **(idle_overrides or {}))
+            for served in discounts_by_learner(config, discounts):
+                run = IdleRun(
+                    real, actor, max(served), config, starts_t, pool, scale, seed, termination_fn(task.env_id)
+                )
+                desc = f"Idle {policy['name']} g={'/'.join(map(str, served))} {loss}"
+                for point in run.train({d: truths[d].pairs for d in served}, updates, eval_every, desc):
+                    discount = point.pop("discount")
+                    setting = {"policy": policy["name"], "policy_return": policy["return"], "discount": discount}
+                    rows.append({**setting, "generator_loss": loss, **point, **truth_columns(truths[discount])})
+    rows.sort(key=lambda r: (policies_order[r["policy"]], r["discount"], r["generator_loss"], r["updates"]))
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"{task_id}.csv"
     text = io.StringIO()
@@ -212,6 +188,15 @@ def run_experiment(
     write_file_atomically(csv_path, text.getvalue())
     plot(rows, out_dir / f"{task_id}.png", task_id)
     return csv_path
+
+
+def discounts_by_learner(config: IdleConfig, discounts: list[float]) -> list[list[float]]:
+    """The discounts grouped by the one Idle learner that samples them: those whose learnt discount
+    (:func:`baselines.idle.learned_discount`) is the same share a learner, composed to each."""
+    groups: dict[float, list[float]] = {}
+    for discount in discounts:
+        groups.setdefault(learned_discount(config, discount), []).append(discount)
+    return list(groups.values())
 
 
 def truth_columns(truth: Truth) -> dict:
@@ -224,7 +209,8 @@ def truth_columns(truth: Truth) -> dict:
 
 
 class IdleRun:
-    """One Idle learner trained on ``D`` for one policy, measured against the truth every ``eval_every`` updates."""
+    """One Idle learner trained on ``D`` for one policy, measured against the truth of each discount it samples
+    every ``eval_every`` updates."""
 
     def __init__(
         self, real, actor, discount: float, config: IdleConfig, starts, pool, scale: np.ndarray, seed: int, terminated
@@ -240,21 +226,27 @@ class IdleRun:
         with torch.no_grad():
             return self.actor.sample(states, generator or self.generator)[0]
 
-    def measure(self, truth: np.ndarray) -> dict:
-        """The generator's and the E-resampled pairs' MMD to the truth."""
-        s_plus, a_plus = self.idle.generate(self.starts, self.measuring)
-        generated = torch.cat([s_plus, a_plus], -1).numpy() / self.scale
+    def measure(self, truth: np.ndarray, discount: float) -> dict:
+        """The generated and the E-resampled pairs' MMD to the truth of ``discount``."""
         policy = partial(self.policy_sample, generator=self.measuring)
-        resampled = resampled_pairs(self.idle, self.starts, policy, self.pool, self.measuring) / self.scale
-        return {"mmd": mmd_squared(generated, truth), "resampled_mmd": mmd_squared(resampled, truth)}
+        generated = self.idle.generate(self.starts, self.measuring, discount, policy)
+        resampled = self.idle.resampled(self.starts, self.pool, policy, self.measuring, discount)
+        return {
+            "mmd": mmd_squared(self.features(generated), truth),
+            "resampled_mmd": mmd_squared(self.features(resampled), truth),
+        }
 
-    def train(self, truth: np.ndarray, updates: int, eval_every: int, desc: str) -> list[dict]:
-        """``updates`` Idle updates, with a measurement at 0 and every ``eval_every``."""
+    def features(self, pairs: tuple[torch.Tensor, torch.Tensor]) -> np.ndarray:
+        """``concat(s+, a+)`` in the units of the MMD's kernel."""
+        return torch.cat(pairs, -1).numpy() / self.scale
+
+    def train(self, truths: dict[float, np.ndarray], updates: int, eval_every: int, desc: str) -> list[dict]:
+        """``updates`` Idle updates, with a measurement per discount at 0 and every ``eval_every``."""
         points = []
         bar = ProgressBar(total=updates, desc=desc, mininterval=5)
         for step in range(updates + 1):
             if step % eval_every == 0:
-                points.append({"updates": step, **self.measure(truth)})
+                points += [{"discount": d, "updates": step, **self.measure(truth, d)} for d, truth in truths.items()]
             if step < updates:
                 batch = idle_batch(self.real, self.config.batch_size, self.generator)
                 self.idle.update(batch, self.policy_sample, self.generator)
