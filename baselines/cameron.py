@@ -1,12 +1,13 @@
 """CAMERON (paper Section 5.1, Algorithm 2 and the appendix's steps 1 to 6).
 
-Each iteration: Idle updates for ``gamma`` and ``eta``; policy rollouts in the
-learned model into the COMBO buffer; rollouts from states resampled by
-``E_gamma`` (``mu_Rollout``) and samples of ``mu_Idle``; the cost replay buffer
-filled from ``mu_Idle``, ``mu_Rollout`` and ``mu_D`` in proportions ``f_A, f_B,
-f_D``; cost (discriminator) updates, expert pairs labelled cheap; and COMBO
-updates on the reward ``-c``. The leaderboard scores the final policy.
-"""
+Each iteration: Idle updates for ``gamma`` and ``eta`` (one learner for both
+when they learn one discount under ``idle.compose_from``); policy rollouts in
+the learned model into the COMBO buffer; rollouts from states resampled by
+``E_gamma``, one per episode start drawn (``mu_Rollout``), and samples of
+``mu_Idle``; the cost replay buffer filled from ``mu_Idle``, ``mu_Rollout`` and
+``mu_D`` in proportions ``f_A, f_B, f_D``; cost (discriminator) updates, expert
+pairs labelled cheap; and COMBO updates on the reward ``-c``. The leaderboard
+scores the final policy."""
 
 from __future__ import annotations
 
@@ -19,11 +20,10 @@ from torch.nn import functional as F
 from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
 from baselines.cost import CostNetwork, LearnedCost, LearnedCostAgent, LearnedCostConfig
-from baselines.idle import IdleConfig, idle_batch, make_idle
+from baselines.idle import IdleConfig, idle_batch, learned_discount, make_idle
 from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE
 from offirl_bench.data import OfflineData
-from offirl_bench.errors import UserError
 from offirl_bench.logger import Logger
 
 SOURCES = ("f_A", "f_B", "f_D")
@@ -128,16 +128,11 @@ class CAMERON(LearnedCostAgent):
         """Algorithm 2 (``docs/ALGORITHMS.md``, "CAMERON"): the dynamics ensemble and the learner, two Idle
         learners (``gamma``, ``eta``), the cost and its replay buffer; then, each iteration, the appendix's steps
         1 to 6."""
-        if self.config.idle.compose_from > 0:
-            raise UserError(
-                "idle.compose_from is not supported by CAMERON yet: mu_Rollout resamples by E_gamma's odds, "
-                "which would then be the shorter discount's"
-            )
         self.generator = self.start_learner(data, logger, with_reward=False)
         self.learned_cost = LearnedCost(self.dims, self.config, self.generator)
         self.idle = {
-            name: make_idle(self.learner.real, discount, self.config.idle, self.generator)
-            for name, discount in (("gamma", self.config.learner.gamma), ("eta", self.config.eta))
+            name: make_idle(self.learner.real, discount, self.config.idle, self.generator, self.learner.terminated)
+            for name, discount in self.idle_learners().items()
         }
         shapes = {"obs": (data.obs_dim,), "action": (data.act_dim,)}
         self.cost_buffer = RingBuffer(self.config.cost_buffer_size, shapes, self.device)
@@ -160,6 +155,20 @@ class CAMERON(LearnedCostAgent):
             bar.update(1)
         bar.close()
 
+    def idle_learners(self) -> dict[str, float]:
+        """The Idle learners by name and the discount each samples: ``gamma`` and ``eta``, or ``gamma`` alone when
+        both learn one discount (``idle.compose_from`` at or below ``eta``), which then composes to both."""
+        gamma, eta = self.config.learner.gamma, self.config.eta
+        if learned_discount(self.config.idle, gamma) == learned_discount(self.config.idle, eta):
+            return {"gamma": max(gamma, eta)}
+        return {"gamma": gamma, "eta": eta}
+
+    def occupancy(self, name: str, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(s+, a+)`` of the current policy's occupancy of discount ``name`` (``gamma`` or ``eta``) from ``s``."""
+        discount = {"gamma": self.config.learner.gamma, "eta": self.config.eta}[name]
+        idle = self.idle.get(name, self.idle["gamma"])
+        return idle.generate(s, self.generator, discount, self.policy_sample)
+
     def policy_sample(self, states: torch.Tensor) -> torch.Tensor:
         """Actions of the current policy (sampled), for Idle's targets."""
         with torch.no_grad():
@@ -180,23 +189,23 @@ class CAMERON(LearnedCostAgent):
         """``s0`` from episode starts, ``(s, a) ~ G_gamma(s0)``, ``(s+, a+) ~ G_eta(s)``."""
         g = self.generator
         idx = torch.randint(len(self.starts), (self.config.cost_samples,), generator=g, device=self.device)
-        s, _ = self.idle["gamma"].generate(self.starts[idx], g, policy=self.policy_sample)
-        s_plus, a_plus = self.idle["eta"].generate(s, g, policy=self.policy_sample)
+        s, _ = self.occupancy("gamma", self.starts[idx])
+        s_plus, a_plus = self.occupancy("eta", s)
         return {"obs": s_plus, "action": a_plus}
 
     @torch.no_grad()
     def mu_rollout(self) -> dict[str, torch.Tensor]:
-        """Rollouts from ``D`` pairs resampled by ``E_gamma`` odds; pairs picked with a uniform rollout and a
-        truncated geometric(``eta``) step index."""
+        """Rollouts from ``D`` states resampled by ``E_gamma`` odds, one per episode start drawn; pairs picked with
+        a uniform rollout and a truncated geometric(``eta``) step index."""
         g, real = self.generator, self.learner.real
         pool = torch.randint(len(real["obs"]), (self.config.resample_pool,), generator=g, device=self.device)
-        s0 = self.starts[torch.randint(len(self.starts), (len(pool),), generator=g, device=self.device)]
-        a0 = self.policy_sample(s0) if self.config.idle.condition == "state_action" else None
-        log_odds = self.idle["gamma"].log_ratio(s0, real["obs"][pool], real["action"][pool], a0)
-        picked = torch.multinomial(
-            torch.softmax(log_odds, 0), self.config.resampled_rollouts, replacement=True, generator=g
-        )
-        rows = self.learner.simulate(real["obs"][pool[picked]], self.config.learner.rollout_horizon)
+        pairs = torch.cat([real["obs"][pool], real["action"][pool]], -1)
+        s0 = self.starts[
+            torch.randint(len(self.starts), (self.config.resampled_rollouts,), generator=g, device=self.device)
+        ]
+        idle = self.idle["gamma"]
+        resampled, _ = idle.resampled(s0, pairs, self.policy_sample, g, discount=self.config.learner.gamma)
+        rows = self.learner.simulate(resampled, self.config.learner.rollout_horizon)
         weights = self.config.eta ** rows["t"]
         chosen = torch.multinomial(weights / weights.sum(), self.config.cost_samples, replacement=True, generator=g)
         return {"obs": rows["obs"][chosen], "action": rows["action"][chosen]}

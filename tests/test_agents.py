@@ -308,9 +308,17 @@ def test_layer_norm_critics_stay_bounded_far_off_the_data():
     assert values[True] <= bound < values[False]
 
 
-def test_cameron_refuses_a_composed_idle_before_any_work(mixed_data, tmp_path):
+def test_cameron_with_a_composed_idle_trains_one_learner_for_both_discounts(mixed_data, tmp_path):
+    """``idle.compose_from`` at ``eta``: both occupancies come from one Idle learner, composed to ``gamma``, and
+    ``sample_by=resampling`` draws them from the data."""
+    import torch
+
     cls = resolve_agent("cameron")
-    agent = cls(make_config(cls.Config, "smoke", ["idle.compose_from=0.5"]), seed=0, device="cpu")
-    with pytest.raises(UserError, match="idle.compose_from is not supported by CAMERON"):
-        agent.fit(mixed_data[False], logger=Logger(tmp_path, quiet=True))
-    assert not list(tmp_path.glob("*.csv")), "nothing is written before the refusal"
+    overrides = ["idle.compose_from=0.9", "idle.sample_by=resampling"]
+    agent = cls(make_config(cls.Config, "smoke", overrides), seed=0, device="cpu")
+    agent.fit(mixed_data[False], logger=Logger(tmp_path, quiet=True))
+    idle = agent.idle["gamma"]
+    assert list(agent.idle) == ["gamma"] and idle.discount == 0.9
+    assert idle.continuation(agent.config.learner.gamma) == pytest.approx(0.9)
+    pairs = agent.mu_idle()
+    assert len(pairs["obs"]) == agent.config.cost_samples and torch.isfinite(pairs["obs"]).all()
