@@ -76,6 +76,12 @@ class IdleConfig:
     horizons of ``g1`` is a geometric horizon of ``g`` (the composition of gamma-models, Janner et al. 2020), so
     the bootstrapped fixed point is ``g1``'s, whose positive term weighs ``1 - g1`` instead of ``1 - g``. A ``g1``
     at or above ``g`` changes nothing."""
+    terminal: Literal["dropped", "absorbing"] = "dropped"
+    """What a terminal transition of ``D`` leaves of the occupancy. ``dropped`` (the paper): the bootstrapped term
+    stops there, so the discounted mass after it is lost, and futures through terminal states are under-weighted
+    once normalised. ``absorbing``: the episode stays at its last pair, which takes the whole remaining mass
+    ``(1 - g) + g``, as an absorbing terminal state does (and as composed samples, which stop at a terminal state,
+    and the idle-mmd experiment's real futures have it)."""
     sample_by: Literal["generator", "resampling"] = "generator"
     """How :meth:`Idle.generate` draws ``(s+, a+)`` from a state. ``generator``: from G (the paper). ``resampling``:
     one pair of a fresh pool of ``resample_pool`` pairs of ``D``, drawn with probability ``∝ E / (1 - E)``
@@ -324,7 +330,9 @@ class Idle(nn.Module):
         z = self.logits(torch.cat([s_t, s_t, s, s]), torch.cat([next_pair, future, hat, fake]), actions)
         z_next, z_future, z_hat, z_fake = z.split(n)
         log_e, log_not_e = (lambda x: -F.softplus(-x)), (lambda x: -F.softplus(x))
-        classifier = (1 - g) * log_e(z_next) + g * (1 - batch["done"]) * w_c * log_e(z_future) + log_not_e(z_future)
+        done = batch["done"]
+        next_weight = (1 - g) + g * done if self.config.terminal == "absorbing" else 1 - g
+        classifier = next_weight * log_e(z_next) + g * (1 - done) * w_c * log_e(z_future) + log_not_e(z_future)
         adversarial = w_d * log_e(z_hat) + log_not_e(z_fake)
         e_loss = -classifier.mean() - self.config.lam * adversarial.mean()
         self.e_opt.zero_grad(set_to_none=True)

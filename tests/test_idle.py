@@ -177,6 +177,37 @@ def test_resampling_the_data_by_e_odds_generates_the_occupancy():
     )
 
 
+def absorbing_occupancy_samples(s0: float, n: int, rng, g: float, edge: float) -> np.ndarray:
+    """Monte Carlo ``rho_g(. | s0)`` of the linear-Gaussian system whose episodes end (and stay) past ``edge``."""
+    samples = np.empty(n)
+    for i in range(n):
+        s = s0
+        for _ in range(rng.geometric(1 - g)):
+            s = A * s + B * (K * s + SA * rng.normal()) + SE * rng.normal()
+            if s > edge:
+                break
+        samples[i] = s
+    return samples
+
+
+def test_an_absorbing_terminal_state_keeps_the_mass_the_dropped_one_loses():
+    """Episodes end where ``s' > 0.6`` (19% of transitions): ``terminal=absorbing`` matches the Monte Carlo
+    occupancy's means (within 0.08); the paper's ``dropped`` under-weights the futures that end (0.20 low from
+    ``s0 = 1.5``, measured)."""
+    g, edge = 0.8, 0.6
+    data = linear_gaussian_data(20_000, np.random.default_rng(0))
+    data["done"] = (data["next_obs"][:, 0] > edge).float()
+    error = {}
+    for terminal in ("dropped", "absorbing"):
+        idle, generator = trained_idle(g, "weighted_mle", data=data, terminal=terminal)
+        for s0 in (0.0, 1.5):
+            generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
+            truth = absorbing_occupancy_samples(s0, 3000, np.random.default_rng(2), g, edge)
+            error[terminal, s0] = abs(generated.mean().item() - truth.mean())
+    assert error["absorbing", 0.0] < 0.08 and error["absorbing", 1.5] < 0.08
+    assert error["dropped", 1.5] > 0.15
+
+
 def test_one_composed_learner_serves_every_discount_above_its_own():
     from baselines.experiments.idle_mmd import discounts_by_learner
 
