@@ -12,7 +12,8 @@ data's standard deviations before the RBF kernel ``exp(-||x - y||^2 / d)``.
 
 Three baselines make the generator's MMD readable (all measured against the same truth):
 
-- ``marginal_mmd``: pairs drawn uniformly from ``D``, what no learning at all gives;
+- ``marginal_mmd``: pairs drawn uniformly from ``D``, what no learning at all gives (the mean over
+  :data:`MARGINAL_DRAWS` independent draws, since it is the yardstick of the targets);
 - ``successor_mmd``: the data's next state after each start state, with the policy's action there, what a
   model that ignores the discount gives (the occupancy of ``g = 0``);
 - ``resampled_mmd``: for each start state, one pair resampled from a pool drawn from ``D`` with probabilities
@@ -59,6 +60,9 @@ CSV_FIELDS = [
     "marginal_mmd",
     "successor_mmd",
 ]
+MARGINAL_DRAWS = 10
+"""Independent draws of the data-marginal baseline whose MMD^2 is averaged: five draws of 200 pairs gave 0.026 to
+0.034 (hopper-mixed, policy step-0120000, g 0.9), a spread as wide as the gaps the targets judge."""
 RESAMPLING_POOL = 4096
 """Pairs drawn from ``D`` for the E-resampling baseline, shared by all start states of one measurement."""
 
@@ -131,9 +135,11 @@ def measure_truth(task, data, actor, start_index: np.ndarray, discount: float, s
     starts = data.obs[start_index]
     truth = real_future_pairs(task.env_id, actor, starts, discount, seed) / scale
     second = real_future_pairs(task.env_id, actor, starts, discount, seed + 1) / scale
-    marginal = data_marginal_pairs(data, len(starts), np.random.default_rng(seed + 2)) / scale
+    marginal_rng = np.random.default_rng(seed + 2)
+    marginal = [data_marginal_pairs(data, len(starts), marginal_rng) / scale for _ in range(MARGINAL_DRAWS)]
+    marginal_mmd = float(np.mean([mmd_squared(pairs, truth) for pairs in marginal]))
     successor = successor_pairs(data, start_index, actor) / scale
-    return Truth(truth, mmd_squared(truth, second), mmd_squared(marginal, truth), mmd_squared(successor, truth))
+    return Truth(truth, mmd_squared(truth, second), marginal_mmd, mmd_squared(successor, truth))
 
 
 def run_experiment(
