@@ -110,6 +110,15 @@ def test_state_action_conditioning_learns_the_target_policys_occupancy_from_off_
         assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
 
 
+def test_nearest_pairs_finds_each_targets_closest_candidate():
+    from baselines.experiments.idle_mmd import nearest_pairs
+
+    rng = np.random.default_rng(0)
+    candidates, targets = rng.normal(size=(5000, 3)), rng.normal(size=(40, 3))
+    brute = candidates[((targets[:, None] - candidates[None]) ** 2).sum(-1).argmin(1)]
+    assert np.array_equal(nearest_pairs(candidates, targets, chunk=777), brute)
+
+
 def test_mmd_is_near_zero_for_one_distribution_and_grows_with_a_shift():
     from baselines.experiments.idle_mmd import mmd_squared
 
@@ -147,7 +156,7 @@ def test_idle_mmd_command_writes_its_csv_and_figure(tiny_suite, tmp_path):
     with (tmp_path / "hopper-mixed.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert {"policy", "policy_return", "discount", "updates", "mmd", "reference_mmd"} <= set(rows[0])
-    for baseline in ("resampled_mmd", "marginal_mmd", "successor_mmd"):
+    for baseline in ("resampled_mmd", "marginal_mmd", "successor_mmd", "nearest_data_mmd"):
         assert all(np.isfinite(float(r[baseline])) for r in rows), baseline
     assert len(rows) == 2 * 2 * 3  # policies x generator losses x evaluations
     assert (tmp_path / "hopper-mixed.png").stat().st_size > 1000

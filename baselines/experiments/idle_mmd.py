@@ -19,6 +19,11 @@ Three baselines make the generator's MMD readable (all measured against the same
 - ``resampled_mmd``: for each start state, one pair resampled from a pool drawn from ``D`` with probabilities
   proportional to E's odds ``E / (1 - E)`` (self-normalised importance resampling). It uses E alone, so it
   separates E's error from G's: a good E with a poor G shows a low ``resampled_mmd`` and a high ``mmd``.
+
+One more column shows how close the pairs of ``D`` come to the policy's futures: ``nearest_data_mmd``, for each
+real future pair its nearest pair among :data:`NEAREST_POOL` pairs of ``D``. It looks at the truth, so it is a
+check of the data's coverage, not a baseline: where it is not far below the marginal's, ``D`` holds few pairs
+near the policy's futures, and neither G (trained on ``D``) nor a resampling of ``D`` can be expected to reach them.
 """
 
 from __future__ import annotations
@@ -59,10 +64,13 @@ CSV_FIELDS = [
     "resampled_mmd",
     "marginal_mmd",
     "successor_mmd",
+    "nearest_data_mmd",
 ]
 MARGINAL_DRAWS = 10
 """Independent draws of the data-marginal baseline whose MMD^2 is averaged: five draws of 200 pairs gave 0.026 to
 0.034 (hopper-mixed, policy step-0120000, g 0.9), a spread as wide as the gaps the targets judge."""
+NEAREST_POOL = 100_000
+"""Pairs of ``D`` searched for each real future pair's nearest one (``nearest_data_mmd``)."""
 RESAMPLING_POOL = 4096
 """Pairs drawn from ``D`` for the E-resampling baseline, shared by all start states of one measurement."""
 
@@ -120,6 +128,20 @@ def successor_pairs(data, start_index: np.ndarray, actor) -> np.ndarray:
     return np.asarray([np.concatenate([s, _sample(actor, s)]) for s in next_obs])
 
 
+def nearest_pairs(candidates: np.ndarray, targets: np.ndarray, chunk: int = 20_000) -> np.ndarray:
+    """For each target row, the candidate row nearest to it in Euclidean distance."""
+    best_distance, best = np.full(len(targets), np.inf), np.zeros(len(targets), dtype=np.int64)
+    target_norms = (targets**2).sum(1)[:, None]
+    for start in range(0, len(candidates), chunk):
+        block = candidates[start : start + chunk]
+        distance = target_norms + (block**2).sum(1)[None, :] - 2 * targets @ block.T
+        closest = distance.argmin(1)
+        closer = distance[np.arange(len(targets)), closest] < best_distance
+        best_distance[closer] = distance[np.arange(len(targets)), closest][closer]
+        best[closer] = start + closest[closer]
+    return candidates[best]
+
+
 @dataclass
 class Truth:
     """The real on-policy future pairs of one (policy, discount) and the baselines that need no Idle."""
@@ -128,6 +150,7 @@ class Truth:
     reference_mmd: float
     marginal_mmd: float
     successor_mmd: float
+    nearest_data_mmd: float
 
 
 def measure_truth(task, data, actor, start_index: np.ndarray, discount: float, scale: np.ndarray, seed: int) -> Truth:
@@ -139,7 +162,9 @@ def measure_truth(task, data, actor, start_index: np.ndarray, discount: float, s
     marginal = [data_marginal_pairs(data, len(starts), marginal_rng) / scale for _ in range(MARGINAL_DRAWS)]
     marginal_mmd = float(np.mean([mmd_squared(pairs, truth) for pairs in marginal]))
     successor = successor_pairs(data, start_index, actor) / scale
-    return Truth(truth, mmd_squared(truth, second), marginal_mmd, mmd_squared(successor, truth))
+    nearest = nearest_pairs(data_marginal_pairs(data, NEAREST_POOL, np.random.default_rng(seed + 3)) / scale, truth)
+    mmds = mmd_squared(truth, second), marginal_mmd, mmd_squared(successor, truth), mmd_squared(nearest, truth)
+    return Truth(truth, *mmds)
 
 
 def run_experiment(
@@ -211,6 +236,7 @@ def truth_columns(truth: Truth) -> dict:
         "reference_mmd": truth.reference_mmd,
         "marginal_mmd": truth.marginal_mmd,
         "successor_mmd": truth.successor_mmd,
+        "nearest_data_mmd": truth.nearest_data_mmd,
     }
 
 
@@ -284,6 +310,8 @@ def plot(rows: list[dict], path: Path, task_id: str) -> None:
             first = series[0]
         ax.axhline(first["marginal_mmd"], color="0.4", ls="-.", lw=1, label="data marginal")
         ax.axhline(first["successor_mmd"], color="0.6", ls=(0, (1, 3)), lw=1.2, label="one-step successor")
+        if "nearest_data_mmd" in first:  # CSVs written before the column have no coverage line
+            ax.axhline(first["nearest_data_mmd"], color="C3", ls=(0, (3, 1, 1, 1)), lw=0.8, label="nearest pairs of D")
         ax.axhline(first["reference_mmd"], color="k", ls="--", lw=0.8, label="real vs real")
         ax.set(title=f"{name} (return {first['policy_return']:.0f}), g = {discount}", xlabel="Idle updates")
         ax.set_ylabel("MMD² to real future pairs")
