@@ -1,0 +1,127 @@
+"""Two probes of one Idle learner on hopper-mixed (issue 13), beside the idle-mmd experiment's own measurement.
+
+``pool POLICY UPDATES``: trains Idle (the session-8 setting) for one policy at g 0.9, then measures E's resampled
+pairs with pools of 1024 to 65536 pairs of ``D`` (four pools each), and the data marginal over five draws: does the
+resampling baseline's level come from the pool's size or from E?
+
+``odds POLICY [FIELD=VALUE ...]``: trains Idle at batch 1024 for 12000 updates and every 1000 prints E's resampled
+MMD (two draws), the mean and 99th percentile of E's odds over random pairs of ``D`` (the true ratio averages 1),
+and the mean bootstrapped odds ``w_c`` over the last 1000 updates.
+
+Run from the repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``.
+"""
+
+import sys
+import time
+from functools import partial
+
+import numpy as np
+import torch
+
+from baselines.experiments.idle_mmd import (
+    RESAMPLING_POOL,
+    IdleRun,
+    data_marginal_pairs,
+    idle_policies,
+    measure_truth,
+    mmd_squared,
+)
+from baselines.idle import IdleConfig, idle_batch
+from baselines.termination import termination_fn
+from offirl_bench.config import parse_overrides
+from offirl_bench.data import load_offline_data
+from offirl_bench.nn import load_actor
+from offirl_bench.tasks import get_task
+
+SETTING = {
+    "generator_loss": "weighted_mle",
+    "condition": "state_action",
+    "clip_scale": 10,
+    "lr": 3e-4,
+    "target_tau": 0.005,
+}
+
+
+def setup(policy_name: str, overrides: dict):
+    """The experiment's data, start states, pool and g 0.9 truth for one policy, and an untrained IdleRun."""
+    task = get_task("hopper-mixed")
+    data = load_offline_data(task).all()
+    real = {
+        "obs": torch.as_tensor(data.obs),
+        "action": torch.as_tensor(data.action),
+        "next_obs": torch.as_tensor(data.next_obs),
+        "done": torch.as_tensor(data.terminated, dtype=torch.float32),
+    }
+    scale = np.concatenate([data.obs.std(0), data.action.std(0)]) + 1e-6
+    rng = np.random.default_rng(0)
+    start_index = rng.choice(len(data.obs), 200, replace=False)
+    pool = torch.as_tensor(data_marginal_pairs(data, RESAMPLING_POOL, rng), dtype=torch.float32)
+    policy = next(p for p in idle_policies("hopper") if p["name"] == policy_name)
+    actor, _ = load_actor(policy["path"])
+    truth = measure_truth(task, data, actor, start_index, 0.9, scale, 0)
+    config = IdleConfig(**{**SETTING, **overrides})
+    starts = torch.as_tensor(data.obs[start_index])
+    run = IdleRun(real, actor, 0.9, config, starts, pool, scale, 0, termination_fn(task.env_id))
+    print(f"marginal {truth.marginal_mmd:.4f} reference {truth.reference_mmd:.4f} {config}", flush=True)
+    return data, real, scale, truth, run
+
+
+def pool_probe(policy_name: str, updates: int) -> None:
+    """E's resampled MMD against the pool's size, after ``updates`` updates."""
+    data, real, scale, truth, run = setup(policy_name, {})
+    for _ in range(updates):
+        run.idle.update(idle_batch(real, run.config.batch_size, run.generator), run.policy_sample, run.generator)
+    draws = [
+        mmd_squared(data_marginal_pairs(data, 200, np.random.default_rng(100 + k)) / scale, truth.pairs)
+        for k in range(5)
+    ]
+    print("marginal draws", " ".join(f"{m:.4f}" for m in draws), flush=True)
+    policy = partial(run.policy_sample, generator=run.measuring)
+    for size in (1024, 4096, 16384, 65536):
+        started, values = time.time(), []
+        for k in range(4):
+            pool = torch.as_tensor(data_marginal_pairs(data, size, np.random.default_rng(10 + k)), dtype=torch.float32)
+            resampled = run.idle.resampled(run.starts, pool, policy, run.measuring)
+            values.append(mmd_squared(run.features(resampled), truth.pairs))
+        print(
+            f"{size} resampled {np.mean(values):.4f} +- {np.std(values):.4f}",
+            " ".join(f"{v:.4f}" for v in values),
+            f"{time.time() - started:.0f}s",
+            flush=True,
+        )
+
+
+def odds_probe(policy_name: str, fields: list[str]) -> None:
+    """E's resampled MMD and the scale of its odds every 1000 updates at batch 1024."""
+    _, real, _, truth, run = setup(policy_name, {"batch_size": 1024, **parse_overrides(IdleConfig, fields)})
+    policy = partial(run.policy_sample, generator=run.measuring)
+    probe = idle_batch(real, 4096, torch.Generator().manual_seed(5))
+    w_c = []
+    for step in range(12001):
+        if step % 1000 == 0:
+            mmd = np.mean(
+                [
+                    mmd_squared(
+                        run.features(run.idle.resampled(run.starts, run.pool, policy, run.measuring)), truth.pairs
+                    )
+                    for _ in range(2)
+                ]
+            )
+            with torch.no_grad():
+                a_t1 = run.actor.sample(probe["s_t1"], torch.Generator().manual_seed(6))[0]
+                odds = run.idle.log_ratio(probe["s_t1"], probe["s_plus"], probe["a_plus"], a_t1).exp()
+            print(
+                step,
+                f"resampled {mmd:.4f} odds mean {odds.clamp(max=run.idle.max_weight).mean():.2f}",
+                f"p99 {odds.quantile(0.99):.1f} w_c {np.mean(w_c) if w_c else 0:.2f}",
+                flush=True,
+            )
+            w_c = []
+        out = run.idle.update(idle_batch(real, run.config.batch_size, run.generator), run.policy_sample, run.generator)
+        w_c.append(out["w_c"].item())
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(1)
+    command, name, *rest = sys.argv[1:]
+    pool_probe(name, int(rest[0])) if command == "pool" else odds_probe(name, rest)
