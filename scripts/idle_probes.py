@@ -19,12 +19,12 @@ import numpy as np
 import torch
 
 from baselines.experiments.idle_mmd import (
-    RESAMPLING_POOL,
     IdleRun,
     data_marginal_pairs,
     idle_policies,
     measure_truth,
     mmd_squared,
+    shared_inputs,
 )
 from baselines.idle import IdleConfig, idle_batch
 from baselines.termination import termination_fn
@@ -46,16 +46,7 @@ def setup(policy_name: str, overrides: dict):
     """The experiment's data, start states, pool and g 0.9 truth for one policy, and an untrained IdleRun."""
     task = get_task("hopper-mixed")
     data = load_offline_data(task).all()
-    real = {
-        "obs": torch.as_tensor(data.obs),
-        "action": torch.as_tensor(data.action),
-        "next_obs": torch.as_tensor(data.next_obs),
-        "done": torch.as_tensor(data.terminated, dtype=torch.float32),
-    }
-    scale = np.concatenate([data.obs.std(0), data.action.std(0)]) + 1e-6
-    rng = np.random.default_rng(0)
-    start_index = rng.choice(len(data.obs), 200, replace=False)
-    pool = torch.as_tensor(data_marginal_pairs(data, RESAMPLING_POOL, rng), dtype=torch.float32)
+    real, scale, start_index, pool = shared_inputs(data, 200, 0)
     policy = next(p for p in idle_policies("hopper") if p["name"] == policy_name)
     actor, _ = load_actor(policy["path"])
     truth = measure_truth(task, data, actor, start_index, 0.9, scale, 0)

@@ -167,6 +167,22 @@ def measure_truth(task, data, actor, start_index: np.ndarray, discount: float, s
     return Truth(truth, *mmds)
 
 
+def shared_inputs(data, starts: int, seed: int) -> tuple[dict, np.ndarray, np.ndarray, torch.Tensor]:
+    """What every learner of one experiment shares: ``D`` as Idle's tensors, the kernel's feature scale (the data's
+    standard deviations), the indices of the start states and the resampling pool."""
+    real = {
+        "obs": torch.as_tensor(data.obs),
+        "action": torch.as_tensor(data.action),
+        "next_obs": torch.as_tensor(data.next_obs),
+        "done": torch.as_tensor(data.terminated, dtype=torch.float32),
+    }
+    scale = np.concatenate([data.obs.std(0), data.action.std(0)]) + 1e-6
+    rng = np.random.default_rng(seed)
+    start_index = rng.choice(len(data.obs), starts, replace=False)
+    pool = torch.as_tensor(data_marginal_pairs(data, RESAMPLING_POOL, rng), dtype=torch.float32)
+    return real, scale, start_index, pool
+
+
 def run_experiment(
     task_id: str,
     policies: list[dict],
@@ -183,16 +199,7 @@ def run_experiment(
     task = get_task(task_id)
     policies_order = {p["name"]: i for i, p in enumerate(policies)}
     data = load_offline_data(task).all()
-    real = {
-        "obs": torch.as_tensor(data.obs),
-        "action": torch.as_tensor(data.action),
-        "next_obs": torch.as_tensor(data.next_obs),
-        "done": torch.as_tensor(data.terminated, dtype=torch.float32),
-    }
-    scale = np.concatenate([data.obs.std(0), data.action.std(0)]) + 1e-6
-    rng = np.random.default_rng(seed)
-    start_index = rng.choice(len(data.obs), starts, replace=False)
-    pool = torch.as_tensor(data_marginal_pairs(data, RESAMPLING_POOL, rng), dtype=torch.float32)
+    real, scale, start_index, pool = shared_inputs(data, starts, seed)
     starts_t = torch.as_tensor(data.obs[start_index])
     rows = []
     for policy in policies:
