@@ -197,14 +197,12 @@ class CAMERON(LearnedCostAgent):
     def mu_rollout(self) -> dict[str, torch.Tensor]:
         """Rollouts from ``D`` states resampled by ``E_gamma`` odds, one per episode start drawn; pairs picked with
         a uniform rollout and a truncated geometric(``eta``) step index."""
-        g, real = self.generator, self.learner.real
-        pool = torch.randint(len(real["obs"]), (self.config.resample_pool,), generator=g, device=self.device)
-        pairs = torch.cat([real["obs"][pool], real["action"][pool]], -1)
+        g, idle = self.generator, self.idle["gamma"]
+        pool = idle.data_pool(self.config.resample_pool, g)
         s0 = self.starts[
             torch.randint(len(self.starts), (self.config.resampled_rollouts,), generator=g, device=self.device)
         ]
-        idle = self.idle["gamma"]
-        resampled, _ = idle.resampled(s0, pairs, self.policy_sample, g, discount=self.config.learner.gamma)
+        resampled, _ = idle.resampled(s0, pool, self.policy_sample, g, discount=self.config.learner.gamma)
         rows = self.learner.simulate(resampled, self.config.learner.rollout_horizon)
         weights = self.config.eta ** rows["t"]
         chosen = torch.multinomial(weights / weights.sum(), self.config.cost_samples, replacement=True, generator=g)

@@ -251,15 +251,20 @@ class Idle(nn.Module):
         is set. ``policy`` gives the policy's actions at the states, which resampling by an Idle conditioned on
         ``state_action`` needs."""
         if self.config.sample_by == "resampling":
-            obs, action = self.data
-            rows = torch.randint(len(obs), (self.config.resample_pool,), generator=generator, device=obs.device)
-            return self.resampled(s, torch.cat([obs[rows], action[rows]], -1), policy, generator, discount)
+            pool = self.data_pool(self.config.resample_pool, generator)
+            return self.resampled(s, pool, policy, generator, discount)
 
         def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             s_plus, a_plus = self._sample_pair(states, generator).split([self.obs_dim, self.act_dim], -1)
             return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
 
         return compose(once, s, self._continuation(discount), generator, self.terminated)
+
+    def data_pool(self, size: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``size`` raw ``concat(s, a)`` rows of ``D`` drawn uniformly, a pool for :meth:`resampled`."""
+        obs, action = self.data
+        rows = torch.randint(len(obs), (size,), generator=generator, device=obs.device)
+        return torch.cat([obs[rows], action[rows]], -1)
 
     @torch.no_grad()
     def resampled(

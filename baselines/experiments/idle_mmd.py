@@ -136,9 +136,9 @@ def nearest_pairs(candidates: np.ndarray, targets: np.ndarray, chunk: int = 20_0
         block = candidates[start : start + chunk]
         distance = target_norms + (block**2).sum(1)[None, :] - 2 * targets @ block.T
         closest = distance.argmin(1)
-        closer = distance[np.arange(len(targets)), closest] < best_distance
-        best_distance[closer] = distance[np.arange(len(targets)), closest][closer]
-        best[closer] = start + closest[closer]
+        closest_distance = distance[np.arange(len(targets)), closest]
+        closer = closest_distance < best_distance
+        best_distance[closer], best[closer] = closest_distance[closer], start + closest[closer]
     return candidates[best]
 
 
