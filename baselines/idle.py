@@ -41,6 +41,7 @@ class IdleConfig:
         "mixture": AT_LEAST_ONE,
         "compose_from": Bound(0, 1, high_open=True),
         "resample_pool": AT_LEAST_ONE,
+        "input_clip": NON_NEGATIVE,
     }
 
     hidden: int = 64
@@ -92,6 +93,11 @@ class IdleConfig:
     since E's adversarial term takes G's samples."""
     resample_pool: int = 4096
     """Pairs of ``D`` in the pool of each ``resampling`` draw."""
+    input_clip: float = 0.0
+    """Standardised inputs of E and G are clamped to ``[-input_clip, input_clip]``; 0: not clamped (the paper).
+    On ant-mixed, 72 of the 105 state dimensions (contact forces) are zero on over 90% of the rows, so their rare
+    non-zero values stand 10-60 standard deviations out. A clamp at 3 delays E's drift there but does not stop it
+    (``leaderboard/idle-mmd/README.md``, the ``dims`` probe), so it is off by default."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
@@ -199,7 +205,11 @@ class Idle(nn.Module):
         """``log(E / (1 - E))`` for a standardised pair given a raw state (and raw action), shape ``(batch,)``;
         ``target``: from E's target copy, when there is one."""
         net = self.evaluator_target if target and self.evaluator_target is not None else self.evaluator
-        return net(torch.cat([self._condition(s, a), pair], -1)).squeeze(-1).float()
+        return net(self._clipped(torch.cat([self._condition(s, a), pair], -1))).squeeze(-1).float()
+
+    def _clipped(self, inputs: torch.Tensor) -> torch.Tensor:
+        clip = self.config.input_clip
+        return inputs.clamp(-clip, clip) if clip > 0 else inputs
 
     def log_ratio(
         self, s: torch.Tensor, s_plus: torch.Tensor, a_plus: torch.Tensor, a: torch.Tensor | None = None
@@ -212,7 +222,7 @@ class Idle(nn.Module):
     def _mixture(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Component log-weights ``(batch, K)``, means and log standard deviations ``(batch, K, pair)``."""
         k, pair_dim = self.config.mixture, self.obs_dim + self.act_dim
-        out = self.generator_net(self._state(s)).float()
+        out = self.generator_net(self._clipped(self._state(s))).float()
         log_weights = out.new_zeros(len(s), 1) if k == 1 else out[:, -k:].log_softmax(-1)
         mean, log_std = out[:, : k * 2 * pair_dim].view(len(s), k, 2 * pair_dim).chunk(2, -1)
         return log_weights, mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)

@@ -10,7 +10,13 @@ the mean bootstrapped odds ``w_c`` over the last 1000 updates, and the resamplin
 ``1 / sum(p^2)`` over the pool, the median over the start states (the pool's size when every odds is equal, 1 when
 one pair takes all).
 
-Both run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment. Run from the
+``dims POLICY UPDATES [mask-sparse] [FIELD=VALUE ...]``: trains Idle (the session-9 setting: batch 1024, pairs
+resampled by E's odds) for one policy at g 0.9 and every 500 updates prints E's resampled MMD to the truth on all
+features, on the dense ones and on the sparse ones (state dimensions that are zero on over 90% of ``D``'s rows,
+Ant's contact forces), each over the data marginal's on the same features, and the effective sample size.
+``mask-sparse`` zeroes the sparse dimensions of E's and G's inputs: does E drift by reading them?
+
+All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment. Run from the
 repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``, or ``TASK=halfcheetah-mixed
 .venv/bin/python scripts/idle_probes.py pool step-0270000 7500 batch_size=1024``.
 """
@@ -119,6 +125,66 @@ def odds_probe(policy_name: str, fields: list[str]) -> None:
         w_c.append(out["w_c"].item())
 
 
+def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
+    """E's resampled MMD on all, dense and sparse features every 500 updates."""
+    mask = "mask-sparse" in rest
+    fields = [f for f in rest if f != "mask-sparse"]
+    overrides = {"batch_size": 1024, "compose_from": 0.9, "sample_by": "resampling"}
+    data, real, scale, truth, run = setup(policy_name, {**overrides, **parse_overrides(IdleConfig, fields)})
+    obs_dim = data.obs.shape[1]
+    sparse = np.flatnonzero((np.abs(data.obs) < 1e-8).mean(0) > 0.9)
+    dense = np.setdiff1d(np.arange(truth.pairs.shape[1]), sparse)
+    if mask:
+        mask_sparse_inputs(run.idle, sparse, obs_dim)
+
+    def mmds(pairs: np.ndarray) -> np.ndarray:
+        return np.array([mmd_squared(pairs[:, cols], truth.pairs[:, cols]) for cols in (slice(None), dense, sparse)])
+
+    draws = [data_marginal_pairs(data, 200, np.random.default_rng(100 + k)) / scale for k in range(5)]
+    marginal = np.mean([mmds(pairs) for pairs in draws], 0)
+    print(f"{len(sparse)} sparse dimensions; marginal all / dense / sparse", np.round(marginal, 4), flush=True)
+    policy = partial(run.policy_sample, generator=run.measuring)
+    for step in range(updates + 1):
+        if step % 500 == 0:
+            draws = [run.features(run.idle.resampled(run.starts, run.pool, policy, run.measuring)) for _ in range(2)]
+            resampled = np.mean([mmds(pairs) for pairs in draws], 0)
+            ratios = " ".join(f"{r:.2f}" for r in resampled / marginal)
+            print(
+                step,
+                "resampled / marginal, all dense sparse:",
+                ratios,
+                f"ess {effective_sample_size(run, policy):.0f}",
+                flush=True,
+            )
+        if step < updates:
+            run.idle.update(idle_batch(real, run.config.batch_size, run.generator), run.policy_sample, run.generator)
+
+
+def mask_sparse_inputs(idle, sparse: np.ndarray, obs_dim: int) -> None:
+    """Zero the ``sparse`` state dimensions wherever a state is among E's or G's standardised inputs."""
+    width = obs_dim + idle.act_dim
+    keep = torch.ones(2 * width if idle.config.condition == "state_action" else obs_dim + width)
+    for offset in (0, width) if idle.config.condition == "state_action" else (0, obs_dim):
+        keep[offset + sparse] = 0
+    g_keep = keep[:obs_dim]
+    evaluator, generator_net = idle.evaluator, idle.generator_net
+    idle.evaluator = torch.nn.Sequential(MaskInputs(keep), evaluator)
+    if idle.evaluator_target is not None:
+        idle.evaluator_target = torch.nn.Sequential(MaskInputs(keep), idle.evaluator_target)
+    idle.generator_net = torch.nn.Sequential(MaskInputs(g_keep), generator_net)
+
+
+class MaskInputs(torch.nn.Module):
+    """Multiplies its input by a fixed 0/1 mask."""
+
+    def __init__(self, keep: torch.Tensor):
+        super().__init__()
+        self.register_buffer("keep", keep)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.keep
+
+
 @torch.no_grad()
 def effective_sample_size(run, policy) -> float:
     """The median over the start states of ``1 / sum(p^2)``, ``p`` the resampling's probabilities over the pool."""
@@ -129,4 +195,9 @@ def effective_sample_size(run, policy) -> float:
 if __name__ == "__main__":
     torch.set_num_threads(1)
     command, name, *rest = sys.argv[1:]
-    pool_probe(name, int(rest[0]), rest[1:]) if command == "pool" else odds_probe(name, rest)
+    if command == "pool":
+        pool_probe(name, int(rest[0]), rest[1:])
+    elif command == "dims":
+        dims_probe(name, int(rest[0]), rest[1:])
+    else:
+        odds_probe(name, rest)

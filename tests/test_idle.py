@@ -186,6 +186,18 @@ def test_resampling_the_data_by_e_odds_generates_the_occupancy():
     )
 
 
+def test_clamped_inputs_keep_the_closed_form_and_ignore_values_beyond_the_clamp():
+    """``input_clip`` clamps E's and G's standardised inputs: at 3 standard deviations the linear-Gaussian
+    occupancy is still reached, and E gives pairs 5 and 50 standard deviations out the same odds."""
+    g = 0.5
+    idle, generator = trained_idle(g, "weighted_mle", sample_by="resampling", input_clip=3.0)
+    assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
+    far = torch.tensor([[5.0], [50.0]])
+    with torch.no_grad():
+        odds = idle.log_ratio(torch.zeros(2, 1), far, K * far)
+    assert odds[0].item() == pytest.approx(odds[1].item())
+
+
 def absorbing_occupancy_samples(s0: float, n: int, rng, g: float, edge: float) -> np.ndarray:
     """Monte Carlo ``rho_g(. | s0)`` of the linear-Gaussian system whose episodes end (and stay) past ``edge``."""
     samples = np.empty(n)
