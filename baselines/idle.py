@@ -85,6 +85,11 @@ class IdleConfig:
     once normalised. ``absorbing``: the episode stays at its last pair, which takes the whole remaining mass
     ``(1 - g) + g``, as an absorbing terminal state does (and as composed samples, which stop at a terminal state,
     and the idle-mmd experiment's real futures have it)."""
+    future: Literal["state_action", "state"] = "state_action"
+    """What E and G model of the future. ``state_action``: the pair ``(s+, a+)`` (the paper), so E's odds hold the
+    action part ``pi(a+ | s+) / beta(a+ | s+)`` of the ratio, and a resampled pair keeps the data's action.
+    ``state``: the state ``s+`` alone, with ``a+ ~ pi(s+)`` drawn from the policy, since the occupancy factors as
+    ``rho(s+) pi(a+ | s+)``; E then needs no action ratio, and every sample takes its action from the policy."""
     sample_by: Literal["generator", "resampling"] = "generator"
     """How :meth:`Idle.generate` draws ``(s+, a+)`` from a state. ``generator``: from G (the paper). ``resampling``:
     one pair of a fresh pool of ``resample_pool`` pairs of ``D``, drawn with probability ``∝ E / (1 - E)``
@@ -159,10 +164,10 @@ class Idle(nn.Module):
         super().__init__()
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
         condition_dim = obs_dim + (act_dim if config.condition == "state_action" else 0)
-        self.evaluator = mlp(condition_dim + obs_dim + act_dim, 1, config.hidden, config.layers)
+        self.future_dim = obs_dim + (act_dim if config.future == "state_action" else 0)
+        self.evaluator = mlp(condition_dim + self.future_dim, 1, config.hidden, config.layers)
         self.evaluator_target = copy.deepcopy(self.evaluator).requires_grad_(False) if config.target_tau < 1 else None
-        pair_dim = obs_dim + act_dim
-        outputs = config.mixture * 2 * pair_dim + (config.mixture if config.mixture > 1 else 0)
+        outputs = config.mixture * 2 * self.future_dim + (config.mixture if config.mixture > 1 else 0)
         self.generator_net = mlp(obs_dim, outputs, config.hidden, config.layers)
         self.register_buffer("obs_mean", obs_mean.float())
         self.register_buffer("obs_std", obs_std.float().clamp_min(1e-6))
@@ -192,6 +197,23 @@ class Idle(nn.Module):
     def _state(self, s: torch.Tensor) -> torch.Tensor:
         return (s - self.obs_mean) / self.obs_std
 
+    def _future(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
+        """What E and G see of a raw future pair, standardised: the pair, or with ``future=state`` its state."""
+        return self._pair(s_plus, a_plus) if self.config.future == "state_action" else self._state(s_plus)
+
+    def _raw_future(self, sample: torch.Tensor, policy: PolicySampler | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """A standardised sample of G as a raw ``(s+, a+)``; with ``future=state``, ``a+`` is the policy's."""
+        if self.config.future == "state_action":
+            s_plus, a_plus = sample.split([self.obs_dim, self.act_dim], -1)
+            return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
+        s_plus = sample * self.obs_std + self.obs_mean
+        return s_plus, self._policy_actions(policy, s_plus)
+
+    def _policy_actions(self, policy: PolicySampler | None, s: torch.Tensor) -> torch.Tensor:
+        if policy is None:
+            raise ValueError("an Idle that models future states alone needs the policy for the future actions")
+        return policy(s)
+
     def _condition(self, s: torch.Tensor, a: torch.Tensor | None) -> torch.Tensor:
         if self.config.condition == "state":
             return self._state(s)
@@ -214,14 +236,15 @@ class Idle(nn.Module):
     def log_ratio(
         self, s: torch.Tensor, s_plus: torch.Tensor, a_plus: torch.Tensor, a: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """``log(E / (1 - E))(s+, a+ | s)``: the estimate of ``log rho(s+, a+ | s) - log P_D(s+, a+)``.
+        """``log(E / (1 - E))(s+, a+ | s)``: the estimate of ``log rho(s+, a+ | s) - log P_D(s+, a+)`` (with
+        ``future=state``, of ``log rho(s+ | s) - log P_D(s+)``, and ``a_plus`` is ignored).
 
         ``a`` is the policy's action at ``s``; only an Idle conditioned on ``state_action`` needs it."""
-        return self.logits(s, self._pair(s_plus, a_plus), a)
+        return self.logits(s, self._future(s_plus, a_plus), a)
 
     def _mixture(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Component log-weights ``(batch, K)``, means and log standard deviations ``(batch, K, pair)``."""
-        k, pair_dim = self.config.mixture, self.obs_dim + self.act_dim
+        k, pair_dim = self.config.mixture, self.future_dim
         out = self.generator_net(self._clipped(self._state(s))).float()
         log_weights = out.new_zeros(len(s), 1) if k == 1 else out[:, -k:].log_softmax(-1)
         mean, log_std = out[:, : k * 2 * pair_dim].view(len(s), k, 2 * pair_dim).chunk(2, -1)
@@ -261,14 +284,13 @@ class Idle(nn.Module):
         """Samples ``(s+, a+)`` of the occupancy of ``discount`` (by default Idle's own) in raw units: ``G(s)``, or
         with ``sample_by=resampling`` :meth:`resampled` from a fresh pool of ``D``, composed when ``compose_from``
         is set. ``policy`` gives the policy's actions at the states, which resampling by an Idle conditioned on
-        ``state_action`` needs."""
+        ``state_action`` needs, and an Idle of ``future=state`` for every sample's action."""
         if self.config.sample_by == "resampling":
             pool = self.data_pool(self.config.resample_pool, generator)
             return self.resampled(s, pool, policy, generator, discount)
 
         def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            s_plus, a_plus = self._sample_pair(states, generator).split([self.obs_dim, self.act_dim], -1)
-            return s_plus * self.obs_std + self.obs_mean, a_plus * self.act_std + self.act_mean
+            return self._raw_future(self._sample_pair(states, generator), policy)
 
         return compose(once, s, self._continuation(discount), generator, self.terminated)
 
@@ -292,7 +314,10 @@ class Idle(nn.Module):
 
         def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             actions = policy(states) if self.config.condition == "state_action" else None
-            return self.resample(states, actions, pool, generator)
+            s_plus, a_plus = self.resample(states, actions, pool, generator)
+            if self.config.future == "state":
+                a_plus = self._policy_actions(policy, s_plus)
+            return s_plus, a_plus
 
         return compose(once, s, self._continuation(discount), generator, self.terminated)
 
@@ -316,7 +341,7 @@ class Idle(nn.Module):
         """``(len(s), len(pool))``: for each raw state (and the policy's action there) the probability
         ``∝ E / (1 - E)`` of each raw ``concat(s, a)`` row of ``pool``, all in one evaluator call."""
         s_plus, a_plus = pool.split([self.obs_dim, self.act_dim], -1)
-        pairs, m = self._pair(s_plus, a_plus), len(pool)
+        pairs, m = self._future(s_plus, a_plus), len(pool)
         actions = None if a is None else a.repeat_interleave(m, 0)
         log_odds = self.logits(s.repeat_interleave(m, 0), pairs.repeat(len(s), 1), actions)
         return torch.softmax(log_odds.view(len(s), m), 1)
@@ -338,12 +363,12 @@ class Idle(nn.Module):
     def _update(self, batch: dict, policy: PolicySampler, generator: torch.Generator | None) -> dict:
         g = self.discount
         s_t, a_t, s_t1, s = batch["s_t"], batch["a_t"], batch["s_t1"], batch["s"]
-        future = self._pair(batch["s_plus"], batch["a_plus"])
-        hat = self._pair(batch["s_hat"], batch["a_hat"])
+        future = self._future(batch["s_plus"], batch["a_plus"])
+        hat = self._future(batch["s_hat"], batch["a_hat"])
         with torch.no_grad():
             a_t1 = policy(s_t1)
             a_s = policy(s) if self.config.condition == "state_action" else None
-            next_pair = self._pair(s_t1, a_t1)
+            next_pair = self._future(s_t1, a_t1)
             fake = self._sample_pair(s, generator)
             w_c = self.logits(s_t1, future, a_t1, target=True).exp().clamp(max=self.max_weight)
             w_d = self.logits(s, hat, a_s).exp().clamp(max=self.max_weight)

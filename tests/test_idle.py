@@ -75,11 +75,11 @@ def ratio_correlation(idle, g: float, rng) -> float:
     return np.corrcoef(predicted, true_log_ratio(s, s_plus, g).reshape(-1))[0, 1]
 
 
-def assert_generates_the_occupancy(idle, generator, g: float, starts: tuple[float, ...]) -> None:
+def assert_generates_the_occupancy(idle, generator, g: float, starts: tuple[float, ...], policy=None) -> None:
     """G's samples from each start state have the closed-form occupancy's mean (within 0.15) and spread (25%)."""
     rng = np.random.default_rng(2)
     for s0 in starts:
-        generated, _ = idle.generate(torch.full((3000, 1), s0), generator)
+        generated, _ = idle.generate(torch.full((3000, 1), s0), generator, policy=policy)
         truth = true_occupancy_samples(s0, 3000, rng, g)
         assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
         assert generated.std().item() == pytest.approx(truth.std(), rel=0.25)
@@ -196,6 +196,28 @@ def test_clamped_inputs_keep_the_closed_form_and_ignore_values_beyond_the_clamp(
     with torch.no_grad():
         odds = idle.log_ratio(torch.zeros(2, 1), far, K * far)
     assert odds[0].item() == pytest.approx(odds[1].item())
+
+
+def test_an_idle_of_future_states_alone_keeps_the_closed_form_and_takes_the_policys_actions():
+    """``future=state``: E's odds track ``rho(s+ | s) / P_D(s+)``, G's states follow the occupancy, and every
+    sample's action is the policy's (here the behaviour's ``a = K s + N(0, SA^2)``, so ``a+ - K s+`` has spread SA);
+    from off-policy data, conditioned on ``(s, a)``, the resampled states still follow the target's occupancy."""
+    g = 0.5
+    idle, generator = trained_idle(g, "weighted_mle", future="state")
+    assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8
+    policy = behaviour_policy(generator)
+    assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5), policy=policy)
+    s_plus, a_plus = idle.generate(torch.full((3000, 1), 1.5), generator, policy=policy)
+    assert (a_plus - K * s_plus).std().item() == pytest.approx(SA, rel=0.1)
+    with pytest.raises(ValueError, match="needs the policy"):
+        idle.generate(torch.zeros(3, 1), generator)
+    data = off_policy_data(20_000, np.random.default_rng(0))
+    fields = {"condition": "state_action", "clip_scale": 10.0, "sample_by": "resampling", "future": "state"}
+    idle, generator = trained_idle(g, "weighted_mle", data=data, **fields)
+    for s0 in (-1.5, 1.5):
+        generated, _ = idle.generate(torch.full((3000, 1), s0), generator, policy=behaviour_policy(generator))
+        truth = true_occupancy_samples(s0, 3000, np.random.default_rng(2), g)
+        assert generated.mean().item() == pytest.approx(truth.mean(), abs=0.15)
 
 
 def absorbing_occupancy_samples(s0: float, n: int, rng, g: float, edge: float) -> np.ndarray:
