@@ -162,9 +162,9 @@ def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
 
 def mask_sparse_inputs(idle, sparse: np.ndarray, obs_dim: int) -> None:
     """Zero the ``sparse`` state dimensions wherever a state is among E's or G's standardised inputs."""
-    width = obs_dim + idle.act_dim
-    keep = torch.ones(2 * width if idle.config.condition == "state_action" else obs_dim + width)
-    for offset in (0, width) if idle.config.condition == "state_action" else (0, obs_dim):
+    condition_dim = obs_dim + (idle.act_dim if idle.config.condition == "state_action" else 0)
+    keep = torch.ones(condition_dim + idle.future_dim)
+    for offset in (0, condition_dim):
         keep[offset + sparse] = 0
     g_keep = keep[:obs_dim]
     evaluator, generator_net = idle.evaluator, idle.generator_net
