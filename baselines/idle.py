@@ -89,7 +89,10 @@ class IdleConfig:
     """What E and G model of the future. ``state_action``: the pair ``(s+, a+)`` (the paper), so E's odds hold the
     action part ``pi(a+ | s+) / beta(a+ | s+)`` of the ratio, and a resampled pair keeps the data's action.
     ``state``: the state ``s+`` alone, with ``a+ ~ pi(s+)`` drawn from the policy, since the occupancy factors as
-    ``rho(s+) pi(a+ | s+)``; E then needs no action ratio, and every sample takes its action from the policy."""
+    ``rho(s+) pi(a+ | s+)``; E then needs no action ratio, and every sample takes its action from the policy.
+    Measured (``leaderboard/idle-mmd/README.md``): on ant-mixed it brings E's resampled pairs closer on the
+    positions and velocities (0.47-0.64x the data marginal against 0.63-1.06x), but on hopper-mixed it meets no
+    target where pairs meet three of six cases: the data's actions help E find the policy-like trajectories."""
     sample_by: Literal["generator", "resampling"] = "generator"
     """How :meth:`Idle.generate` draws ``(s+, a+)`` from a state. ``generator``: from G (the paper). ``resampling``:
     one pair of a fresh pool of ``resample_pool`` pairs of ``D``, drawn with probability ``∝ E / (1 - E)``
