@@ -1,0 +1,103 @@
+"""Compare a finished run's critic with what its policy really earns, on the task's own evaluation episodes.
+Usage: python -m baselines.experiments.critic_on_policy RUN_DIR [--episodes N] [--every K]
+
+``RUN_DIR`` is a run's folder (``<out>/<task>/<label>/seed-<n>``) holding ``agent.pt`` and ``checkpoint.pt``.
+Each episode is played with the deterministic policy in the real environment. At every step it prints the
+critics' value ``min(Q1, Q2)(s_t, a_t)`` next to the discounted return the learner's own reward gives from
+``t`` on. For a learned-cost agent that reward is its ``reward_form`` of the cost, with the absorbing state's
+reward after a termination; for a true-reward agent it is the environment's reward. A truncated episode's
+remainder counts 0 (not the critic's value, which is what is being checked). The diagnostic behind the Q finding in
+leaderboard/diagnostics/README.md.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from baselines.cost import absorbing_reward, reward_from_logits
+from offirl_bench.agents import resolve_agent
+from offirl_bench.envs import make_env
+from offirl_bench.nn import EnsembleMLP
+from offirl_bench.tasks import get_task
+
+
+def load_critic(run_dir: Path, agent) -> EnsembleMLP:
+    """The learner's two critics from the run's checkpoint."""
+    sac = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)["agent"]["learner"]["sac"]
+    learner = agent.config.learner
+    critic = EnsembleMLP(
+        2,
+        agent.dims["obs_dim"] + agent.dims["act_dim"],
+        1,
+        learner.hidden,
+        learner.layers,
+        layer_norm=learner.critic_layer_norm,
+    )
+    critic.load_state_dict({k.removeprefix("critic."): v for k, v in sac.items() if k.startswith("critic.")})
+    return critic
+
+
+@torch.no_grad()
+def play(agent, critic: EnsembleMLP, env, seed: int) -> dict[str, np.ndarray]:
+    """One deterministic episode: per step the critics' value, the learner's reward, and whether it terminated."""
+    obs, _ = env.reset(seed=seed)
+    q, reward, terminated, done = [], [], False, False
+    while not done:
+        action = agent.act(obs[None])[0]
+        s = torch.as_tensor(obs[None], dtype=torch.float32)
+        a = torch.as_tensor(action[None], dtype=torch.float32)
+        q.append(critic(torch.cat([s, a], -1)).squeeze(-1).min(0).values.item())
+        obs, env_reward, terminated, truncated, _ = env.step(action)
+        reward.append(learner_reward(agent, s, a, env_reward))
+        done = terminated or truncated
+    return {"q": np.array(q), "reward": np.array(reward), "terminated": terminated}
+
+
+def learner_reward(agent, s: torch.Tensor, a: torch.Tensor, env_reward: float) -> float:
+    """The reward the learner trains on for one step."""
+    if not hasattr(agent, "learned_cost"):
+        return float(env_reward)
+    return reward_from_logits(agent.learned_cost.net.logits(s, a), agent.config.reward_form).item()
+
+
+def realised_values(episode: dict, agent) -> np.ndarray:
+    """The discounted return of the learner's reward from each step on."""
+    gamma = agent.config.learner.gamma
+    tail = 0.0
+    if episode["terminated"] and hasattr(agent, "learned_cost"):
+        tail = absorbing_reward(agent.config.absorbing_cost, agent.config.reward_form) / (1 - gamma)
+    values, value = np.zeros(len(episode["q"])), tail
+    for t in reversed(range(len(values))):
+        value = episode["reward"][t] + gamma * value
+        values[t] = value
+    return values
+
+
+def main(run_dir: Path, episodes: int, every: int) -> None:
+    """Print Q against the realised value along ``episodes`` of the task's protocol."""
+    torch.set_num_threads(1)
+    record = json.loads(run_dir.with_suffix(".json").read_text())
+    agent = resolve_agent(record["agent"]).load(run_dir / "agent.pt")
+    critic = load_critic(run_dir, agent)
+    task = get_task(record["task"])
+    env = make_env(task.env_id, **task.env_kwargs)
+    for seed in task.protocol.seeds()[:episodes]:
+        episode = play(agent, critic, env, seed)
+        values = realised_values(episode, agent)
+        n = len(values)
+        print(f"episode seed {seed}: {n} steps, {'terminated' if episode['terminated'] else 'truncated'}")
+        for t in sorted({*range(0, n, every), n - 1}):
+            q, reward = episode["q"][t], episode["reward"][t]
+            print(f"  t={t:4d}  Q={q:9.2f}  realised={values[t]:9.2f}  reward={reward:7.3f}")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--every", type=int, default=10, help="print every K-th step (and the last)")
+    args = parser.parse_args()
+    main(args.run_dir, args.episodes, args.every)

@@ -1,0 +1,27 @@
+"""The diagnostic experiments that read a finished run."""
+
+import numpy as np
+import pytest
+
+from baselines.cost import absorbing_reward
+from baselines.experiments.critic_on_policy import load_critic, play, realised_values
+from baselines.oril import ORIL
+from offirl_bench.cli import main
+from offirl_bench.envs import make_env
+
+
+def test_critic_probe_reads_the_runs_critics_and_its_values_obey_the_bellman_sum(tiny_suite, tmp_path):
+    args = ("eval", "--agent", "oril", "--task", "hopper-mixed", "--budget", "smoke", "--out", str(tmp_path))
+    assert main(list(args)) == 0
+    run_dir = tmp_path / "hopper-mixed" / "oril@smoke" / "seed-0"
+    agent = ORIL.load(run_dir / "agent.pt")
+    critic = load_critic(run_dir, agent)  # strict: a missing or extra weight would raise
+    episode = play(agent, critic, make_env("Hopper-v5"), seed=1_000_000)
+    values = realised_values(episode, agent)
+    gamma, reward = agent.config.learner.gamma, episode["reward"]
+    assert len(values) == len(episode["q"]) == len(reward) > 0
+    assert np.all(np.isfinite(episode["q"]))
+    np.testing.assert_allclose(values[:-1], reward[:-1] + gamma * values[1:], rtol=1e-6)
+    tail = absorbing_reward(agent.config.absorbing_cost, agent.config.reward_form) / (1 - gamma)
+    expected_last = reward[-1] + gamma * (tail if episode["terminated"] else 0.0)
+    assert values[-1] == pytest.approx(expected_last)
