@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from offirl_bench.agents import config_class, resolve_agent
-from offirl_bench.config import BOOKKEEPING_FIELDS, ablation_groups
+from offirl_bench.config import BOOKKEEPING_FIELDS, ablation_groups, budgets_of
 from offirl_bench.errors import UserError
 from offirl_bench.results import (
     data_mismatch,
@@ -288,7 +288,21 @@ def _header(records: list[dict]) -> list[str]:
         f"Budgets of the runs: {_budget_counts(records)} (a row named `agent@budget` ran that budget; "
         "unmarked rows ran `standard`; `offirl-bench agents --show AGENT` prints each budget's values).",
         "",
+        *_standard_budgets(records),
     ]
+
+
+def _standard_budgets(records: list[dict]) -> list[str]:
+    """A line per agent of the records: the fields its ``standard`` budget sets, from the agent's own config."""
+    lines = []
+    for spec in sorted({record.get("agent_spec", record["agent"]) for record in records}):
+        try:
+            values = budgets_of(config_class(resolve_agent(spec))).get("standard", {})
+        except UserError:
+            continue
+        shown = ", ".join(f"`{k}={v}`" for k, v in sorted(values.items())) or "its defaults"
+        lines.append(f"- `standard` for {spec}: {shown}.")
+    return ["What `standard` sets:", "", *lines, ""] if lines else []
 
 
 def _budget_counts(records: list[dict]) -> str:

@@ -152,3 +152,14 @@ def test_the_leaderboard_checks_every_record_and_says_what_it_skipped(tmp_path):
         line = next(line for line in skipped.splitlines() if name in line)
         assert why in line
     assert "reduced" not in text[: text.index("## Skipped")]
+
+
+def test_the_header_says_what_each_agents_standard_budget_sets(tmp_path):
+    results = tmp_path / "results"
+    write_run(results, "combo", "hopper-medium", 0, 50.0, uses_true_reward=True)
+    write_run(results, "bc", "hopper-medium", 0, 80.0)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    header = text[: text.index("## hopper")]
+    assert "- `standard` for bc: its defaults." in header
+    combo_line = next(line for line in header.splitlines() if line.startswith("- `standard` for combo:"))
+    assert "`updates=100000`" in combo_line and "`learner.expert_fraction=0.25`" in combo_line
