@@ -143,6 +143,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         return {k: v for k, v in result.items() if k in CURVE_KEYS}
 
     logger.watch(evaluate_policy, planned.eval_every)
+    versions = package_versions()  # the code as it was imported, not as the tree is when training ends
     started = time.perf_counter()
     try:
         agent.fit(data, logger=logger)
@@ -169,7 +170,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         "protocol": dataclasses.asdict(task.protocol),
         "train_s": logger.train_s(),
         "device": str(device),
-        "versions": package_versions(),
+        "versions": versions,
     }
     try:
         if callable(getattr(agent, "save", None)):
