@@ -64,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(commands)
     _add_sweep(commands)
     _add_leaderboard(commands)
+    _add_relabel(commands)
     _add_datasets(commands)
     for entry in entry_points(group="offirl_bench.commands"):
         try:
@@ -125,6 +126,17 @@ def _add_leaderboard(commands) -> None:
     p.add_argument("--results", type=Path, default=LEADERBOARD_RESULTS_DIR)
     p.add_argument("--out", type=folder, default=Path("leaderboard"))
     p.set_defaults(func=cmd_leaderboard)
+
+
+def _add_relabel(commands) -> None:
+    p = commands.add_parser(
+        "relabel",
+        help="copy finished runs to the rows their configs have under today's budgets "
+        "(a run made with --set values that a budget later adopted joins that budget's row)",
+    )
+    p.add_argument("records", nargs="+", type=Path, metavar="RECORD", help="run records (seed-<n>.json)")
+    p.add_argument("--out", type=folder, required=True, help="the results folder to copy them into")
+    p.set_defaults(func=cmd_relabel)
 
 
 def _add_datasets(commands) -> None:
@@ -269,6 +281,18 @@ def cmd_leaderboard(args) -> None:
     from offirl_bench.leaderboard import build_leaderboard
 
     print(f"wrote {build_leaderboard(args.results, args.out)}")
+
+
+def cmd_relabel(args) -> None:
+    """Copy each record to its row of today; all are checked before any is copied."""
+    from offirl_bench.relabel import plan_relabelling, relabel
+
+    plans = [plan_relabelling(record, args.out) for record in args.records]
+    targets = [plan.target for plan in plans]
+    if len(set(targets)) < len(targets):
+        raise UserError("two of the records would go to one row and seed; relabel them into different folders")
+    for plan in plans:
+        print(f"{plan.source} -> {relabel(plan)}")
 
 
 def cmd_datasets_build(args) -> None:

@@ -309,6 +309,56 @@ def test_one_set_takes_several_pairs(tiny_suite, tmp_path):
     assert (tmp_path / "hopper-mixed" / "bc@smoke+batch_size=16+hidden=8" / "seed-0.json").exists()
 
 
+def test_a_run_whose_set_values_a_budget_adopts_is_relabelled_into_that_row(tiny_suite, tmp_path, monkeypatch, capsys):
+    from baselines.bc import BCConfig
+
+    old = tmp_path / "old"
+    assert (
+        run_cli(
+            "eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "smoke", "--out", old, "--set", "hidden=8"
+        )
+        == 0
+    )
+    source = old / "hopper-mixed" / "bc@smoke+hidden=8" / "seed-0.json"
+    assert (source.with_suffix("") / "agent.pt").exists()
+    new = tmp_path / "new"
+    assert run_cli("relabel", source, "--out", new) == 2, "smoke does not set hidden=8 yet: the row stays the same"
+    assert "bc@smoke+hidden=8" in capsys.readouterr().err
+    monkeypatch.setitem(BCConfig.BUDGETS, "smoke", {**BCConfig.BUDGETS["smoke"], "hidden": 8})
+    assert run_cli("relabel", source, "--out", new) == 0
+    target = new / "hopper-mixed" / "bc@smoke" / "seed-0.json"
+    assert f"{source} -> {target}" in capsys.readouterr().out
+    before, after = json.loads(source.read_text()), json.loads(target.read_text())
+    assert after["label"] == "bc@smoke" and after["config_identity"] == {}
+    assert after["relabelled_from"] == {"label": "bc@smoke+hidden=8", "record": str(source)}
+    unchanged = set(before) - {"label", "config_identity"}
+    assert {k: after[k] for k in unchanged} == {k: before[k] for k in unchanged}
+    assert (target.with_suffix("") / "metrics-train.csv").exists() and not (
+        target.with_suffix("") / "agent.pt"
+    ).exists()
+    assert source.exists() and (source.with_suffix("") / "agent.pt").exists(), "the original run stays as it was"
+    assert run_cli("relabel", source, "--out", new) == 2
+    assert "exists" in capsys.readouterr().err
+    assert json.loads(target.read_text()) == after
+
+
+def test_relabel_refuses_what_it_cannot_place_in_one_line(tiny_suite, tmp_path, capsys):
+    assert run_cli("eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "smoke", "--out", tmp_path) == 0
+    record = json.loads((tmp_path / "hopper-mixed" / "bc@smoke" / "seed-0.json").read_text())
+    capsys.readouterr()
+    lacking = {**record, "config": {k: v for k, v in record["config"].items() if k != "hidden"}}
+    extra = {**record, "config": {**record["config"], "width": 3}}
+    cases = {"lacking": (lacking, "lacks fields"), "extra": (extra, "does not fit"), "corrupt": ("{", "cannot read")}
+    for name, (content, message) in cases.items():
+        path = tmp_path / name / "seed-0.json"
+        path.parent.mkdir()
+        path.write_text(content if isinstance(content, str) else json.dumps(content))
+        assert run_cli("relabel", path, "--out", tmp_path / "out") == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
 def test_an_agent_that_exits_from_fit_does_not_end_the_run_with_0(tiny_suite, tmp_path, capsys):
     agent = agent_file(tmp_path / "quitter.py", "Quitter", fit="sys.exit(0)", act="obs[:, :3]", imports="sys")
     assert run_cli("eval", "--agent", f"{agent}:Quitter", "--task", "hopper-mixed", "--out", tmp_path / "out") == 2
