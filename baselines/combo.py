@@ -174,6 +174,21 @@ class ComboConfig:
     }
 
 
+def sac_config(config: LearnerConfig) -> SACConfig:
+    """The SAC hyper-parameters of a COMBO learner's config."""
+    return SACConfig(
+        hidden=config.hidden,
+        layers=config.layers,
+        actor_lr=config.actor_lr if config.actor_lr > 0 else config.lr,
+        critic_lr=config.lr,
+        alpha_lr=config.lr,
+        gamma=config.gamma,
+        tau=config.tau,
+        critic_layer_norm=config.critic_layer_norm,
+        precision=config.precision,
+    )
+
+
 class ComboLearner:
     """SAC on mixed real and model batches with COMBO's conservative critic term."""
 
@@ -195,18 +210,7 @@ class ComboLearner:
         self.config, self.dynamics, self.generator, self.device = config, dynamics, generator, device
         self.expert_rows = expert_rows
         obs_dim, act_dim = real.obs.shape[1], real.action.shape[1]
-        sac_config = SACConfig(
-            hidden=config.hidden,
-            layers=config.layers,
-            actor_lr=config.actor_lr if config.actor_lr > 0 else config.lr,
-            critic_lr=config.lr,
-            alpha_lr=config.lr,
-            gamma=config.gamma,
-            tau=config.tau,
-            critic_layer_norm=config.critic_layer_norm,
-            precision=config.precision,
-        )
-        sac = SAC(obs_dim, act_dim, sac_config, torch.as_tensor(action_low), torch.as_tensor(action_high))
+        sac = SAC(obs_dim, act_dim, sac_config(config), torch.as_tensor(action_low), torch.as_tensor(action_high))
         self.sac = sac.to(device).reset_parameters(generator)
         self.actor_schedule = actor_schedule(self.sac.actor_opt, config.actor_lr_decay, total_updates)
         averaged = config.policy_average > 0

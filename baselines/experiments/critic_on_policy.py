@@ -17,25 +17,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from baselines.combo import sac_config
 from baselines.cost import absorbing_reward, reward_from_logits
 from offirl_bench.agents import resolve_agent
 from offirl_bench.envs import make_env
 from offirl_bench.nn import EnsembleMLP
+from offirl_bench.sac import SAC
 from offirl_bench.tasks import get_task
 
 
 def load_critic(run_dir: Path, agent) -> EnsembleMLP:
     """The learner's two critics from the run's checkpoint."""
     sac = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)["agent"]["learner"]["sac"]
-    learner = agent.config.learner
-    critic = EnsembleMLP(
-        2,
-        agent.dims["obs_dim"] + agent.dims["act_dim"],
-        1,
-        learner.hidden,
-        learner.layers,
-        layer_norm=learner.critic_layer_norm,
-    )
+    critic = SAC(agent.dims["obs_dim"], agent.dims["act_dim"], sac_config(agent.config.learner)).critic
     critic.load_state_dict({k.removeprefix("critic."): v for k, v in sac.items() if k.startswith("critic.")})
     return critic
 
