@@ -79,7 +79,13 @@ class LearnedCostConfig(ComboConfig):
     reward_form: RewardForm = "minus_cost"
     """How the cost ``c = sigmoid(z)`` becomes the learner's reward: ``minus_cost`` (``-c``), ``gail`` (``-log c``,
     the paper's GAIL-form regulariser), or ``airl`` (the logit ``log(1 - c) - log c = -z``). The absorbing state's
-    reward is the same form at ``c = absorbing_cost`` (capped at 0.999, so the logit stays finite)."""
+    reward is the same form at ``c = absorbing_cost`` (capped at 0.999, so the logit stays finite).
+
+    The default stays ``minus_cost`` on the standard budget's measurements (hopper-mixed, final scores per seed;
+    ``leaderboard/results/``, ``leaderboard/diagnostics/README.md``): ORIL 7.9 / 106.4 / 99.7, TGR 105.3 / 106.7
+    (seeds 0-1), CAMERON 59.9 (seed 0). ``gail`` has one seed there, ORIL's seed 0, at 102.0 where ``-c`` gave
+    7.9; its critic reads the reward (Q 25-30% below the realised value), where under ``-c`` the conservative
+    term's lift is most of Q. Seeds 1 and 2 of ``gail`` decide between them."""
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(("cost_hidden", "cost_layers", "cost_batch_size"), AT_LEAST_ONE),
