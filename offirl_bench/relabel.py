@@ -17,7 +17,7 @@ from pathlib import Path
 from offirl_bench.agents import config_class, resolve_agent
 from offirl_bench.config import check_config, config_from_dict, config_identity
 from offirl_bench.errors import UserError
-from offirl_bench.results import record_path, record_problem, run_label, write_record
+from offirl_bench.results import read_record_file, record_path, run_label, write_record
 from offirl_bench.runner import agent_name
 
 LOCAL_ONLY = ("*.pt", "run.lock", "tensorboard", "*.tmp", "eval.log")
@@ -64,13 +64,10 @@ def relabel(plan: Relabelling) -> Path:
 
 def read_record(path: Path) -> dict:
     """The run record in ``path``, or a one-line error saying why it is not one."""
-    try:
-        record = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(f"cannot read the run record {path}: {type(exc).__name__}") from None
-    problem = record_problem(record)
+    record, problem = read_record_file(path)
     if problem:
-        raise UserError(f"{path} is not a run record: {problem}")
+        what = "cannot read the run record" if record is None else "not a run record"
+        raise UserError(f"{path}: {what}: {problem}")
     return record
 
 

@@ -143,17 +143,22 @@ def read_records(results_dir: Path, skipped: list | None = None) -> list[dict]:
     ``skipped`` as ``(path, why)``."""
     records = []
     for path in sorted(Path(results_dir).rglob("seed-*.json")):
-        try:
-            record = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            problem = f"unreadable ({type(exc).__name__})"
-        else:
-            problem = record_problem(record)
+        record, problem = read_record_file(path)
         if problem is None:
             records.append(record)
         elif skipped is not None:
             skipped.append((path, problem))
     return records
+
+
+def read_record_file(path: Path) -> tuple[dict | None, str | None]:
+    """The run record in ``path`` and ``None``, or what makes the file not one (``unreadable (...)`` or
+    :func:`record_problem`'s answer)."""
+    try:
+        record = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return None, f"unreadable ({type(exc).__name__})"
+    return record, record_problem(record)
 
 
 def package_versions() -> dict:
