@@ -56,6 +56,15 @@ def test_build_is_deterministic(empty_store):
     assert not (empty_store / "datasets" / "manifest.json").exists(), "reduced copies stay out of the manifest"
 
 
+def test_rebuilding_writes_the_same_card(empty_store):
+    """The card carries no machine-dependent figure, so a rebuild from the same recipes leaves it unchanged."""
+    make_tiny_recipe(empty_store / "datasets")
+    build_env_datasets("hopper")
+    card = (empty_store / "datasets" / "cards" / "hopper.md").read_bytes()
+    build_env_datasets("hopper")
+    assert (empty_store / "datasets" / "cards" / "hopper.md").read_bytes() == card
+
+
 def test_rebuilding_one_kind_in_another_store_keeps_the_card(empty_store, tmp_path, monkeypatch):
     """A store holding only the rebuilt kind (a determinism check, say) leaves the card of the full build alone."""
     make_tiny_recipe(empty_store / "datasets")
