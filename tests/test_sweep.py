@@ -139,6 +139,9 @@ def test_the_same_grid_on_a_ray_cluster_gives_the_same_records(local_sweep, tmp_
     pytest.importorskip("ray")
     port = "6390"
     ray = [sys.executable, "-m", "ray.scripts.scripts"]
+    # a throwaway cluster on loopback: Ray 2.61 and later refuse `ray start` without an auth token unless told
+    # the network is trusted (older releases ignore the variable)
+    env = {**os.environ, "RAY_AUTH_MODE": "disabled"}
     subprocess.run(
         [
             *ray,
@@ -152,6 +155,7 @@ def test_the_same_grid_on_a_ray_cluster_gives_the_same_records(local_sweep, tmp_
         ],
         check=True,
         capture_output=True,
+        env=env,
     )
     try:
         result = subprocess.run(
@@ -159,9 +163,10 @@ def test_the_same_grid_on_a_ray_cluster_gives_the_same_records(local_sweep, tmp_
             capture_output=True,
             text=True,
             timeout=900,
+            env=env,
         )
     finally:
-        subprocess.run([*ray, "stop", "--force"], capture_output=True)
+        subprocess.run([*ray, "stop", "--force"], capture_output=True, env=env)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "8 done" in result.stdout
     assert scores(tmp_path) == scores(local_sweep["out"])
