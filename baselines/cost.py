@@ -82,10 +82,10 @@ class LearnedCostConfig(ComboConfig):
     reward is the same form at ``c = absorbing_cost`` (capped at 0.999, so the logit stays finite).
 
     The default stays ``minus_cost`` on the standard budget's measurements (hopper-mixed, final scores per seed;
-    ``leaderboard/results/``, ``leaderboard/diagnostics/README.md``): ORIL 7.9 / 106.4 / 99.7, TGR 105.3 / 106.7
-    (seeds 0-1), CAMERON 59.9 / 30.7 (seeds 0-1). ``gail`` has one seed there, ORIL's seed 0, at 102.0 where ``-c`` gave
-    7.9; its critic reads the reward (Q 25-30% below the realised value), where under ``-c`` the conservative
-    term's lift is most of Q. Seeds 1 and 2 of ``gail`` decide between them."""
+    ``leaderboard/results/``, ``leaderboard/diagnostics/README.md``): ORIL 7.9 / 106.4 / 99.7, TGR 105.3 / 106.7 /
+    101.6, CAMERON 59.9 / 30.7 / 17.1 (seeds 0-2). ``gail`` has one seed there, ORIL's seed 0, at 102.0 where
+    ``-c`` gave 7.9; its critic reads the reward (Q 25-30% below the realised value), where under ``-c`` the
+    conservative term's lift is most of Q. Seeds 1 and 2 of ``gail`` decide between them."""
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(("cost_hidden", "cost_layers", "cost_batch_size"), AT_LEAST_ONE),
