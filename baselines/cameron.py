@@ -34,6 +34,14 @@ class CameronConfig(LearnedCostConfig):
     """CAMERON: the COMBO learner, two Idle learners and the adversarial cost.
 
     ``updates`` (the learner's total) is spread evenly over ``iterations``.
+
+    Model rollouts: the ``paper`` budget keeps the appendix's step 2, 128 rollouts per iteration of 500 updates
+    (``learner.rollout_every=0``). The ``standard`` budget has 40 iterations of 2500 updates, where that step
+    would refresh the model half of every critic batch by 640 rows per 2500 updates from a buffer of 12.8k; it
+    takes the learner's own schedule instead (COMBO's: 2000 rollouts every 250 updates, as ORIL and TGR have),
+    so that CAMERON differs from them in its cost alone. Issue 12, session 15: with the per-iteration step at the
+    standard budget, CAMERON on hopper-mixed scored 59.9 / 30.7 / 17.1 (seeds 0-2; ORIL 71.3 and TGR 104.5 on
+    the learner's schedule).
     """
 
     iterations: int = 40
@@ -77,12 +85,7 @@ class CameronConfig(LearnedCostConfig):
             "cost_hidden": 8,
             "learner.rollout_every": 0,
         },
-        "standard": {
-            **ComboConfig.BUDGETS["standard"],
-            "learner.rollout_batch": 128,
-            "learner.rollout_every": 0,
-            "learner.rollout_retain": 20,
-        },
+        "standard": ComboConfig.BUDGETS["standard"],
         "paper": {
             **ComboConfig.BUDGETS["paper"],
             "iterations": 1500,
@@ -145,7 +148,8 @@ class CAMERON(LearnedCostAgent):
         bar = logger.progress(self.config.iterations, "CAMERON", initial=self.iteration)
         while self.iteration < self.config.iterations:
             metrics = self.idle_step()  # 1. Idle for gamma and eta, on the current policy
-            self.learner.rollout()  # 2. policy rollouts in the model, into the COMBO buffer
+            if not self.config.learner.rollout_every:
+                self.learner.rollout()  # 2. policy rollouts in the model, into the COMBO buffer
             self.fill_cost_buffer(self.mu_idle(), self.mu_rollout())  # 3, 4. mu_Idle, mu_Rollout and mu_D
             metrics["cost_loss"] = self.cost_step()  # 5. the cost (discriminator)
             metrics.update(self.learner_step(per_iteration))  # 6. COMBO on the cost's reward
