@@ -322,3 +322,24 @@ def test_cameron_with_a_composed_idle_trains_one_learner_for_both_discounts(mixe
     assert idle.continuation(agent.config.learner.gamma) == pytest.approx(0.9)
     pairs = agent.mu_idle()
     assert len(pairs["obs"]) == agent.config.cost_samples and torch.isfinite(pairs["obs"]).all()
+
+
+@pytest.mark.parametrize("rollout_every", [0, 10])
+def test_cameron_rolls_out_once_per_iteration_or_on_the_learners_schedule(rollout_every, mixed_data, tmp_path):
+    """The paper's step 2 (one round per iteration) runs only when the learner has no schedule of its own; the
+    smoke budget's 3 iterations of 10 updates then give the same 3 rounds either way, never both."""
+    from baselines.combo import ComboLearner
+
+    rounds = []
+    cls = resolve_agent("cameron")
+    agent = cls(make_config(cls.Config, "smoke", [f"learner.rollout_every={rollout_every}"]), seed=0, device="cpu")
+    original = ComboLearner.rollout
+
+    def counted(learner, *args):
+        rounds.append(learner.updates)
+        original(learner, *args)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(ComboLearner, "rollout", counted)
+        agent.fit(mixed_data[False], logger=Logger(tmp_path, quiet=True))
+    assert rounds == [0, 10, 20]
