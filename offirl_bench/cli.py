@@ -154,6 +154,12 @@ def _add_datasets(commands) -> None:
         "recipe is counted in episodes, so there it is at most this many episodes)",
     )
     build.add_argument("--force", action="store_true", help="rebuild datasets that already exist")
+    build.add_argument(
+        "--record",
+        action="store_true",
+        help="record the builds in datasets/manifest.json even where they differ from the recorded ones "
+        "(runs on the old builds then stop being ranked)",
+    )
     add_threads_option(build, default="1")
     build.set_defaults(func=cmd_datasets_build)
     sub.add_parser("list", help="list the suite's datasets and whether they are built").set_defaults(
@@ -316,13 +322,26 @@ def cmd_datasets_build(args) -> None:
         if not kinds:
             print(f"{env}: every dataset is already built (--force rebuilds)")
             continue
-        for minari_id, entry in build_env_datasets(env, steps=args.steps, kinds=kinds).items():
+        for minari_id, entry in build_env_datasets(env, steps=args.steps, kinds=kinds, record=args.record).items():
             print(
                 f"{minari_id}: {entry['episodes']} episodes, {entry['steps']} steps, "
                 f"mean return {entry['mean_return']:.1f}, sha256 {entry['sha256'][:12]}, "
                 f"{entry['throughput']['collect_steps_per_s']:.0f} steps/s collected, "
                 f"{entry['throughput']['build_steps_per_s']:.0f} steps/s built"
             )
+            if "differs_from" in entry:
+                print(f"{minari_id}: {differs_line(entry, args.record)}", file=sys.stderr)
+
+
+def differs_line(entry: dict, recorded: bool) -> str:
+    """What a build that differs from the manifest's recorded one did to the manifest, and what follows."""
+    if recorded:
+        return f"recorded in the manifest in place of sha256 {entry['differs_from'][:12]} (--record)"
+    return (
+        f"warning: differs from the manifest's build (sha256 {entry['differs_from'][:12]}); the manifest is left "
+        "as it is and the leaderboard will not rank runs on this copy (README, 'Datasets': another MuJoCo, or "
+        "another CPU's arithmetic in the behaviour policies; --record makes this build the reference)"
+    )
 
 
 def cmd_datasets_list(args) -> None:

@@ -349,15 +349,16 @@ def read_manifest(datasets_dir: Path | None = None) -> dict:
 
 
 def write_manifest(entries: dict, datasets_dir: Path | None = None) -> Path:
-    """Merge ``entries`` (less their machine-specific throughput) into ``datasets/manifest.json``, atomically."""
+    """Merge ``entries`` (less their machine-specific throughput and build report) into ``datasets/manifest.json``,
+    atomically."""
     path = (datasets_dir or suite_datasets_dir()) / "manifest.json"
-    manifest = read_manifest(datasets_dir) | {k: _without_throughput(v) for k, v in entries.items()}
+    manifest = read_manifest(datasets_dir) | {k: _recordable(v) for k, v in entries.items()}
     write_file_atomically(path, json.dumps(dict(sorted(manifest.items())), indent=2) + "\n")
     return path
 
 
-def _without_throughput(entry: dict) -> dict:
-    return {k: v for k, v in entry.items() if k != "throughput"}
+def _recordable(entry: dict) -> dict:
+    return {k: v for k, v in entry.items() if k not in ("throughput", "differs_from")}
 
 
 D4RL_REFERENCE_SCORES = {"hopper": (-20.272305, 3234.3), "halfcheetah": (-280.178953, 12135.0), "ant": (-325.6, 3879.7)}
@@ -414,11 +415,18 @@ def write_card(env: str, entries: dict, datasets_dir: Path | None = None) -> Pat
 
 
 def build_env_datasets(
-    env: str, datasets_dir: Path | None = None, steps: int | None = None, kinds: tuple[str, ...] | None = None
+    env: str,
+    datasets_dir: Path | None = None,
+    steps: int | None = None,
+    kinds: tuple[str, ...] | None = None,
+    record: bool = False,
 ) -> dict:
     """Build every dataset of one environment's recipe (reference scores computed once).
 
-    Full-size builds are recorded in the manifest; reduced copies are not.
+    A full-size build is recorded in the manifest (and the environment's card) when the manifest has no entry
+    for it, or when ``record`` is set; one that differs from its recorded entry leaves the manifest as it is, so
+    that the runs made on the recorded build stay comparable, and is reported in its entry's ``differs_from``
+    (the recorded sha256). Reduced copies are never recorded.
     """
     datasets_dir = datasets_dir or suite_datasets_dir()
     recipes = [r for r in load_recipes(datasets_dir).values() if dataset_env(r.dataset_id) == env]
@@ -436,10 +444,23 @@ def build_env_datasets(
     if steps is None:
         import minari
 
-        write_manifest(entries, datasets_dir)
+        write_manifest(entries_to_record(entries, read_manifest(datasets_dir), record), datasets_dir)
         recorded = {k: v for k, v in read_manifest(datasets_dir).items() if dataset_env(k) == env}
-        card_entries = {**recorded, **entries}
         local = set(minari.list_local_datasets())
-        if all(r.dataset_id in card_entries and r.dataset_id in local for r in recipes):
-            write_card(env, card_entries, datasets_dir)
+        matches = all(recorded.get(k, {}).get("sha256") == e["sha256"] for k, e in entries.items())
+        if matches and all(r.dataset_id in recorded and r.dataset_id in local for r in recipes):
+            write_card(env, recorded, datasets_dir)
     return entries
+
+
+def entries_to_record(entries: dict, manifest: dict, record: bool) -> dict:
+    """The built ``entries`` the manifest takes: new ones, and all of them when ``record``. One that differs from
+    its recorded entry gains ``differs_from`` (the recorded sha256) in ``entries`` and is left out unless ``record``."""
+    chosen = {}
+    for minari_id, entry in entries.items():
+        recorded = manifest.get(minari_id)
+        if recorded is not None and recorded["sha256"] != entry["sha256"]:
+            entry["differs_from"] = recorded["sha256"]
+        if record or recorded is None:
+            chosen[minari_id] = entry
+    return chosen

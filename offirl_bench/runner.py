@@ -124,6 +124,12 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
     _say(request, f"loading the datasets of {task.id}: {', '.join(task.datasets)}")
     data = load_offline_data(task, with_rewards=true_reward)
     checksums = dataset_checksums(task)
+    for dataset_id in (d for d, checksum in checksums.items() if checksum["matches_manifest"] is False):
+        _say(
+            request,
+            f"warning: {dataset_id} is not the manifest's build (see `offirl-bench datasets verify`), so "
+            "the leaderboard will not rank this run",
+        )
     ref_min, ref_max = task_reference_scores(task)
     logger = Logger(
         run_dir,

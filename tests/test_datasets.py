@@ -65,6 +65,29 @@ def test_rebuilding_writes_the_same_card(empty_store):
     assert (empty_store / "datasets" / "cards" / "hopper.md").read_bytes() == card
 
 
+def test_a_build_that_differs_from_the_manifest_leaves_it_unless_recorded(empty_store, capsys):
+    """Another machine's build (another sha256) keeps the recorded entry and card, and says so in one line;
+    ``--record`` makes it the reference."""
+    from offirl_bench.cli import main
+
+    datasets = empty_store / "datasets"
+    make_tiny_recipe(datasets)
+    build_env_datasets("hopper")
+    manifest = json.loads((datasets / "manifest.json").read_text())
+    manifest["offirl/hopper/medium-v0"]["sha256"] = "0" * 64  # as if recorded from another machine's build
+    (datasets / "manifest.json").write_text(json.dumps(manifest))
+    card = (datasets / "cards" / "hopper.md").read_bytes()
+    assert main(["datasets", "build", "--env", "hopper", "--kind", "medium", "--force"]) == 0
+    assert json.loads((datasets / "manifest.json").read_text()) == manifest
+    assert (datasets / "cards" / "hopper.md").read_bytes() == card
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "differs from the manifest" in line]
+    assert len(warnings) == 1 and "000000000000" in warnings[0]
+    assert main(["datasets", "build", "--env", "hopper", "--kind", "medium", "--force", "--record"]) == 0
+    recorded = json.loads((datasets / "manifest.json").read_text())["offirl/hopper/medium-v0"]
+    assert recorded["sha256"] == dataset_sha256(minari.load_dataset("offirl/hopper/medium-v0"))
+    assert "differs_from" not in recorded
+
+
 def test_rebuilding_one_kind_in_another_store_keeps_the_card(empty_store, tmp_path, monkeypatch):
     """A store holding only the rebuilt kind (a determinism check, say) leaves the card of the full build alone."""
     make_tiny_recipe(empty_store / "datasets")
@@ -196,6 +219,10 @@ def test_a_tampered_cache_or_minari_file_is_noticed_end_to_end(empty_store, caps
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and sum("ok" in line for line in lines) == 2
     assert "random-v0" in [line for line in lines if "ok" not in line][0]
+    out = empty_store / "results"
+    assert main(["eval", "--agent", "bc", "--task", "hopper-random", "--budget", "smoke", "--out", str(out)]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "random-v0" in warnings[0] and "will not rank" in warnings[0]
 
 
 def test_a_build_that_collects_nothing_keeps_the_dataset(empty_store, capsys):
