@@ -98,7 +98,6 @@ def flops_of(step) -> int:
 
 def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10, precision: str = "float32"):
     """One COMBO learner update at the given sizes (model rollouts every 1000 updates, as in the paper)."""
-    data = synthetic_hopper_data()
     config = LearnerConfig(
         hidden=hidden,
         layers=layers,
@@ -108,7 +107,21 @@ def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10, 
         rollout_batch=5000,
         precision=precision,
     )
-    learner = synthetic_learner(config, data, DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(), with_reward=True))
+    return learner_step(config)
+
+
+def standard_learner_step(precision: str = "float32"):
+    """One update of the learner as the ``standard`` budget sets it (3x64, batch 512, layer-normalised critics, a
+    quarter of the real rows from expert rows; the timed updates fall between two rounds of model rollouts)."""
+    config = LearnerConfig(lr=3e-4, critic_layer_norm=True, expert_fraction=0.25, precision=precision)
+    return learner_step(config, expert_rows=ROWS // 20)
+
+
+def learner_step(config: LearnerConfig, expert_rows: int = 0):
+    """One update of a learner with ``config`` on synthetic data, its model buffer filled first."""
+    data = synthetic_hopper_data()
+    model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(), with_reward=True)
+    learner = synthetic_learner(config, data, model, expert_rows=expert_rows)
     learner.rollout()
     learner.updates = 1
     return lambda: learner.update(lambda b: b["true_reward"])
@@ -133,6 +146,8 @@ def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 2
 
 CASES = {  # name: (the step's maker, the precision of its matrix products)
     "combo learner, paper sizes (3x64, batch 512, 10 actions)": (lambda: combo_learner_step(64, 3, 512), "float32"),
+    "combo learner, standard budget (3x64, layer-norm critics, expert rows)": (standard_learner_step, "float32"),
+    "combo learner, standard budget, bfloat16": (lambda: standard_learner_step("bfloat16"), "bfloat16"),
     "combo learner, 3x256, batch 256, 10 actions": (lambda: combo_learner_step(256, 3, 256), "float32"),
     "combo learner, paper sizes, bfloat16": (lambda: combo_learner_step(64, 3, 512, precision="bfloat16"), "bfloat16"),
     "combo learner, 3x256, bfloat16": (lambda: combo_learner_step(256, 3, 256, precision="bfloat16"), "bfloat16"),
