@@ -267,7 +267,7 @@ def _build_on_first_use(recipe, recipes, datasets_dir: Path, ref_cache: dict) ->
         ref_cache.setdefault(recipe.env_id, (recorded["ref_min_score"], recorded["ref_max_score"]))
     if recipe.env_id not in ref_cache:
         expert = recipes[sibling_dataset(recipe.dataset_id, "expert")]
-        ref_cache[recipe.env_id] = reference_scores(recipe.env_id, expert.policy, datasets_dir)
+        ref_cache[recipe.env_id] = reference_scores(expert, datasets_dir)
     entry = build_dataset(recipe, datasets_dir, ref_scores=ref_cache[recipe.env_id])
     if recorded is not None and recorded["sha256"] != entry["sha256"]:
         print(

@@ -2,7 +2,9 @@
 
 A recipe (``datasets/recipes/<env>.json``) names, per dataset kind, the
 behaviour policy (an actor checkpoint, relative to ``datasets/``, or
-``random``), the collection seed and the size (``steps`` or ``episodes``).
+``random``), the collection seed, the size (``steps`` or ``episodes``) and
+optionally the policy's ``arithmetic`` (``torch``, or ``portable`` for the
+same bytes on every CPU).
 Episodes are collected on vectorised environments with one batched policy call
 per step, actions sampled from the stochastic policy, and written with
 ``minari.create_dataset_from_buffers`` (HDF5, Minari's default storage).
@@ -27,10 +29,11 @@ from tqdm import tqdm
 from offirl_bench.envs import EnvBatch, make_env
 from offirl_bench.errors import UserError
 from offirl_bench.evaluate import EvalProtocol, evaluate
-from offirl_bench.nn import load_actor
+from offirl_bench.nn import PortableActor, load_actor
 from offirl_bench.results import save_figure_atomically, write_file_atomically
 from offirl_bench.tasks import dataset_env, dataset_id, sibling_dataset
 
+ARITHMETIC = ("torch", "portable")
 REFERENCE_EPISODES = 100
 COLLECTION_ENVS = 16
 REFERENCE_PROTOCOL = EvalProtocol(episodes=REFERENCE_EPISODES, first_seed=2_000_000, num_envs=20)
@@ -57,6 +60,16 @@ class DatasetRecipe:
     """Collect complete episodes until at least this many transitions."""
     episodes: int | None = None
     """Or collect exactly this many episodes."""
+    arithmetic: str = "torch"
+    """How the policy's actions are computed: ``torch`` (float32, the CPU's kernels: the same bytes only on
+    machines of the same floating-point path) or ``portable`` (:class:`~offirl_bench.nn.PortableActor`: the same
+    bytes on every CPU)."""
+
+    def __post_init__(self):
+        if self.arithmetic not in ARITHMETIC:
+            raise UserError(
+                f"recipe of {self.dataset_id}: arithmetic must be one of {ARITHMETIC}, not {self.arithmetic!r}"
+            )
 
 
 def load_recipes(datasets_dir: Path | None = None) -> dict[str, DatasetRecipe]:
@@ -71,9 +84,10 @@ def load_recipes(datasets_dir: Path | None = None) -> dict[str, DatasetRecipe]:
 
 
 def policy_act_fn(
-    policy: str, env_id: str, datasets_dir: Path, deterministic: bool, seed: int
+    policy: str, env_id: str, datasets_dir: Path, deterministic: bool, seed: int, arithmetic: str = "torch"
 ) -> Callable[[np.ndarray], np.ndarray]:
-    """A batched action function for a recipe's policy (``random`` or an actor checkpoint)."""
+    """A batched action function for a recipe's policy (``random`` or an actor checkpoint), in the recipe's
+    ``arithmetic``."""
     if policy == "random":
         space = make_env(env_id).action_space
         rng = np.random.default_rng(seed)
@@ -83,6 +97,9 @@ def policy_act_fn(
         actor, _ = load_actor(path)
     except Exception as exc:
         raise UserError(f"cannot read policy checkpoint {path}: {exc}") from exc
+    if arithmetic == "portable":
+        portable = PortableActor(actor, seed)
+        return portable.deterministic if deterministic else portable.sample
     generator = torch.Generator().manual_seed(seed)
 
     @torch.no_grad()
@@ -173,10 +190,12 @@ def _to_buffer(episode_buffer_cls, episode_id: int, seed: int, episode: dict):
     )
 
 
-def reference_scores(env_id: str, expert_policy: str, datasets_dir: Path) -> tuple[float, float]:
-    """Mean returns of uniform random actions and of the expert's deterministic actions (100 episodes each)."""
+def reference_scores(expert: DatasetRecipe, datasets_dir: Path) -> tuple[float, float]:
+    """Mean returns of uniform random actions and of the expert's deterministic actions (100 episodes each), the
+    expert's in its recipe's arithmetic."""
+    env_id = expert.env_id
     random_act = policy_act_fn("random", env_id, datasets_dir, deterministic=True, seed=REFERENCE_PROTOCOL.first_seed)
-    expert_act = policy_act_fn(expert_policy, env_id, datasets_dir, deterministic=True, seed=0)
+    expert_act = policy_act_fn(expert.policy, env_id, datasets_dir, True, seed=0, arithmetic=expert.arithmetic)
     ref_min = evaluate(random_act, env_id, {}, REFERENCE_PROTOCOL)["mean_return"]
     ref_max = evaluate(expert_act, env_id, {}, REFERENCE_PROTOCOL)["mean_return"]
     return ref_min, ref_max
@@ -220,11 +239,11 @@ def build_dataset(
     if ref_scores is None:
         if expert is None:
             raise UserError(f"no expert recipe for {recipe.dataset_id}: reference scores need the expert policy")
-        ref_scores = reference_scores(recipe.env_id, expert.policy, datasets_dir)
+        ref_scores = reference_scores(expert, datasets_dir)
     if steps is not None and steps < 1:
         raise UserError(f"--steps must be at least 1, got {steps}")
     size = _reduced_size(recipe, steps)
-    act = policy_act_fn(recipe.policy, recipe.env_id, datasets_dir, deterministic=False, seed=recipe.seed)
+    act = policy_act_fn(recipe.policy, recipe.env_id, datasets_dir, False, recipe.seed, recipe.arithmetic)
     started = time.perf_counter()
     buffers = collect_episodes(act, recipe.env_id, recipe.seed, desc=f"build {recipe.dataset_id}", **size)
     collect_s = time.perf_counter() - started
@@ -435,7 +454,7 @@ def build_env_datasets(
     expert = next((r for r in recipes if r.kind == "expert"), None)
     if expert is None:
         raise UserError(f"the recipe of {env!r} has no expert dataset")
-    ref_scores = reference_scores(expert.env_id, expert.policy, datasets_dir)
+    ref_scores = reference_scores(expert, datasets_dir)
     entries = {
         r.dataset_id: build_dataset(r, datasets_dir, steps, ref_scores)
         for r in recipes

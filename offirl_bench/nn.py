@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -188,6 +189,65 @@ class SquashedGaussianActor(nn.Module):
             "action_low": (self.action_bias - self.action_scale).tolist(),
             "action_high": (self.action_bias + self.action_scale).tolist(),
         }
+
+
+class PortableActor:
+    """A saved actor's actions in float64 NumPy arithmetic that gives the same bits on every CPU.
+
+    The torch actor's float32 products go through MKL and ATen kernels that the CPU selects (AVX-512, AVX2, ...)
+    and that sum in different orders; over a MuJoCo episode the last-bit differences grow into other trajectories
+    (measured on an AVX2 AMD EPYC: four settings of one install built the Hopper expert dataset four ways, none of
+    them the manifest's). Here each layer sums over its inputs one at a time, every step an elementwise IEEE
+    operation (rounded the same at any vector width, with no fused multiply-add), ``exp`` and ``tanh`` are the C
+    library's through :mod:`math`, and the noise is NumPy's PCG64 normal draws.
+    """
+
+    def __init__(self, actor: SquashedGaussianActor, seed: int):
+        if not all(isinstance(m, (nn.Linear, nn.ReLU)) for m in actor.trunk):
+            raise ValueError("a portable actor needs a trunk of Linear and ReLU layers")
+        linears = [m for m in actor.trunk if isinstance(m, nn.Linear)]
+        self.layers = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy()) for m in linears]
+        self.scale = actor.action_scale.double().numpy()
+        self.bias = actor.action_bias.double().numpy()
+        self.rng = np.random.default_rng(seed)
+
+    def deterministic(self, obs: np.ndarray) -> np.ndarray:
+        """The squashed mean action, float32."""
+        mean, _ = self.distribution(obs)
+        return self.squash(mean)
+
+    def sample(self, obs: np.ndarray) -> np.ndarray:
+        """A squashed Gaussian action, float32."""
+        mean, log_std = self.distribution(obs)
+        noise = self.rng.standard_normal(mean.shape)
+        return self.squash(mean + elementwise(math.exp, log_std) * noise)
+
+    def distribution(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and (clamped) log standard deviation of the pre-squash Gaussian, float64."""
+        x = np.asarray(obs, dtype=np.float64)
+        for i, (weight, bias) in enumerate(self.layers):
+            x = fixed_order_affine(x, weight, bias)
+            if i < len(self.layers) - 1:
+                x = np.maximum(x, 0.0)
+        mean, log_std = np.split(x, 2, axis=-1)
+        return mean, np.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+    def squash(self, pre: np.ndarray) -> np.ndarray:
+        """``tanh`` into the action bounds, float32."""
+        return (elementwise(math.tanh, pre) * self.scale + self.bias).astype(np.float32)
+
+
+def fixed_order_affine(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    """``x @ weight + bias`` summed over the inputs in order, one elementwise multiply and add per input."""
+    out = np.repeat(bias[None, :], len(x), axis=0)
+    for k in range(weight.shape[0]):
+        out += x[:, k : k + 1] * weight[k]
+    return out
+
+
+def elementwise(fn, values: np.ndarray) -> np.ndarray:
+    """``fn`` (a :mod:`math` function) applied to every entry."""
+    return np.array([fn(v) for v in values.ravel().tolist()], dtype=np.float64).reshape(values.shape)
 
 
 def save_actor(actor: SquashedGaussianActor, path, **extra) -> None:

@@ -88,6 +88,54 @@ def test_a_build_that_differs_from_the_manifest_leaves_it_unless_recorded(empty_
     assert "differs_from" not in recorded
 
 
+def test_the_portable_actor_acts_as_the_torch_actor_does():
+    import torch
+
+    from offirl_bench.nn import PortableActor, SquashedGaussianActor
+
+    torch.manual_seed(3)
+    actor = SquashedGaussianActor(11, 3, 16, 2, torch.tensor([-1.0, -2.0, 0.0]), torch.tensor([1.0, 2.0, 4.0]))
+    obs = np.random.default_rng(0).normal(size=(50, 11)).astype(np.float32)
+    with torch.no_grad():
+        expected = actor.deterministic(torch.as_tensor(obs)).numpy()
+    portable = PortableActor(actor, seed=7)
+    assert np.abs(portable.deterministic(obs) - expected).max() < 1e-5
+    sampled = portable.sample(obs)
+    assert sampled.dtype == np.float32 and (sampled >= [-1, -2, 0]).all() and (sampled <= [1, 2, 4]).all()
+    assert np.array_equal(sampled, PortableActor(actor, seed=7).sample(obs))
+    assert not np.array_equal(sampled, PortableActor(actor, seed=8).sample(obs))
+
+
+def test_a_portable_build_is_the_same_bytes_under_other_cpu_kernels(empty_store):
+    """``arithmetic: portable`` builds the same dataset with ATen and MKL held to their most basic code paths
+    (what another CPU would take), in a process of its own, as here."""
+    import subprocess
+    import sys
+
+    recipe_path = make_tiny_recipe(empty_store / "datasets")
+    recipe = json.loads(recipe_path.read_text())
+    recipe["datasets"]["medium"]["arithmetic"] = "portable"
+    recipe_path.write_text(json.dumps(recipe))
+    here = build_env_datasets("hopper", steps=300, kinds=("medium",))["offirl/hopper/medium-v0"]["sha256"]
+    script = (
+        "from offirl_bench.dataset_builder import build_env_datasets as b; "
+        "print(b('hopper', steps=300, kinds=('medium',))['offirl/hopper/medium-v0']['sha256'])"
+    )
+    other = {**os.environ, "MINARI_DATASETS_PATH": str(empty_store / "other"), "ATEN_CPU_CAPABILITY": "default"}
+    other["MKL_CBWR"] = "COMPATIBLE"
+    result = subprocess.run([sys.executable, "-c", script], env=other, capture_output=True, text=True, check=True)
+    assert result.stdout.split()[-1] == here
+
+
+def test_a_recipe_with_an_unknown_arithmetic_is_one_clear_error(empty_store):
+    recipe_path = make_tiny_recipe(empty_store / "datasets")
+    recipe = json.loads(recipe_path.read_text())
+    recipe["datasets"]["medium"]["arithmetic"] = "float16"
+    recipe_path.write_text(json.dumps(recipe))
+    with pytest.raises(UserError, match="arithmetic must be one of"):
+        load_recipes()
+
+
 def test_rebuilding_one_kind_in_another_store_keeps_the_card(empty_store, tmp_path, monkeypatch):
     """A store holding only the rebuilt kind (a determinism check, say) leaves the card of the full build alone."""
     make_tiny_recipe(empty_store / "datasets")
