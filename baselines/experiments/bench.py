@@ -146,7 +146,7 @@ def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 2
 
 CASES = {  # name: (the step's maker, the precision of its matrix products)
     "combo learner, paper sizes (3x64, batch 512, 10 actions)": (lambda: combo_learner_step(64, 3, 512), "float32"),
-    "combo learner, standard budget (3x64, layer-norm critics, expert rows)": (standard_learner_step, "float32"),
+    "combo learner, standard budget (layer norm, expert rows)": (standard_learner_step, "float32"),
     "combo learner, standard budget, bfloat16": (lambda: standard_learner_step("bfloat16"), "bfloat16"),
     "combo learner, 3x256, batch 256, 10 actions": (lambda: combo_learner_step(256, 3, 256), "float32"),
     "combo learner, paper sizes, bfloat16": (lambda: combo_learner_step(64, 3, 512, precision="bfloat16"), "bfloat16"),
