@@ -2,14 +2,16 @@
 
 import json
 import os
+from pathlib import Path
 
 import minari
 import numpy as np
 import pytest
 from conftest import TINY_EXPERT_EPISODES, TINY_STEPS, make_tiny_recipe
 
+import offirl_bench
 from offirl_bench.data import ensure_datasets, load_offline_data, read_dataset
-from offirl_bench.dataset_builder import build_env_datasets, dataset_sha256, load_recipes
+from offirl_bench.dataset_builder import build_env_datasets, dataset_sha256, load_recipes, read_manifest
 from offirl_bench.errors import UserError
 from offirl_bench.tasks import get_task
 
@@ -226,6 +228,16 @@ def test_recipes_are_read(tiny_suite):
     recipes = load_recipes()
     assert recipes["offirl/hopper/random-v0"].policy == "random"
     assert recipes["offirl/hopper/expert-v0"].episodes == TINY_EXPERT_EPISODES
+
+
+def test_every_shipped_policy_dataset_builds_portably_and_is_recorded():
+    """The shipped recipes' expert and medium datasets act in portable arithmetic, so that the manifest's sha256s
+    can be rebuilt on any CPU, and every shipped dataset has a manifest entry."""
+    shipped = Path(offirl_bench.__file__).parent / "datasets"
+    recipes = load_recipes(shipped)
+    manifest = read_manifest(shipped)
+    assert {r.arithmetic for r in recipes.values() if r.policy != "random"} == {"portable"}
+    assert set(recipes) <= set(manifest)
 
 
 def _built_store(empty_store):
