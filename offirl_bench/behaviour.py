@@ -211,7 +211,8 @@ def read_curve(path: Path) -> list[dict]:
 def pick_policies(env: str, env_id: str, workdir: Path, datasets_dir: Path, seeds: dict | None = None) -> dict:
     """Pick ``expert`` (the final actor) and ``medium`` (the snapshot closest to a third of the expert's
     return) from a training run, copy them, the curve and its plot into ``datasets/policies/<env>/``,
-    and write the recipe ``datasets/recipes/<env>.json``."""
+    and write the recipe ``datasets/recipes/<env>.json`` (its policies in portable arithmetic, as the shipped
+    recipes are, so that the build is the same bytes on every CPU)."""
     import shutil
 
     rows = run_curve(workdir)
@@ -229,8 +230,18 @@ def pick_policies(env: str, env_id: str, workdir: Path, datasets_dir: Path, seed
         "env": env,
         "env_id": env_id,
         "datasets": {
-            "expert": {"policy": f"policies/{env}/expert.pt", "episodes": 200, "seed": 100_000},
-            "medium": {"policy": f"policies/{env}/medium.pt", "steps": 1_000_000, "seed": 200_000},
+            "expert": {
+                "policy": f"policies/{env}/expert.pt",
+                "episodes": 200,
+                "seed": 100_000,
+                "arithmetic": "portable",
+            },
+            "medium": {
+                "policy": f"policies/{env}/medium.pt",
+                "steps": 1_000_000,
+                "seed": 200_000,
+                "arithmetic": "portable",
+            },
             "random": {"policy": "random", "steps": 1_000_000, "seed": 300_000},
         },
     }
