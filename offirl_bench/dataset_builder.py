@@ -39,11 +39,15 @@ COLLECTION_ENVS = 16
 REFERENCE_PROTOCOL = EvalProtocol(episodes=REFERENCE_EPISODES, first_seed=2_000_000, num_envs=20)
 
 
+SHIPPED_DATASETS_DIR = Path(__file__).resolve().parent / "datasets"
+"""The ``datasets`` folder shipped inside the package (package data, so an installed wheel has it too)."""
+
+
 def suite_datasets_dir() -> Path:
-    """The suite's ``datasets`` folder (recipes, policies, manifest): ``$OFFIRL_BENCH_DATASETS_DIR``, else the one
-    shipped inside the package (``offirl_bench/datasets``, package data, so an installed wheel has it too)."""
+    """The suite's ``datasets`` folder (recipes, policies, manifest): ``$OFFIRL_BENCH_DATASETS_DIR``, else
+    :data:`SHIPPED_DATASETS_DIR`."""
     override = os.environ.get("OFFIRL_BENCH_DATASETS_DIR")
-    return Path(override) if override else Path(__file__).resolve().parent / "datasets"
+    return Path(override) if override else SHIPPED_DATASETS_DIR
 
 
 @dataclass(frozen=True)

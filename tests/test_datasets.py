@@ -2,16 +2,20 @@
 
 import json
 import os
-from pathlib import Path
 
 import minari
 import numpy as np
 import pytest
 from conftest import TINY_EXPERT_EPISODES, TINY_STEPS, make_tiny_recipe
 
-import offirl_bench
 from offirl_bench.data import ensure_datasets, load_offline_data, read_dataset
-from offirl_bench.dataset_builder import build_env_datasets, dataset_sha256, load_recipes, read_manifest
+from offirl_bench.dataset_builder import (
+    SHIPPED_DATASETS_DIR,
+    build_env_datasets,
+    dataset_sha256,
+    load_recipes,
+    read_manifest,
+)
 from offirl_bench.errors import UserError
 from offirl_bench.tasks import get_task
 
@@ -233,9 +237,8 @@ def test_recipes_are_read(tiny_suite):
 def test_every_shipped_policy_dataset_builds_portably_and_is_recorded():
     """The shipped recipes' expert and medium datasets act in portable arithmetic, so that the manifest's sha256s
     can be rebuilt on any CPU, and every shipped dataset has a manifest entry."""
-    shipped = Path(offirl_bench.__file__).parent / "datasets"
-    recipes = load_recipes(shipped)
-    manifest = read_manifest(shipped)
+    recipes = load_recipes(SHIPPED_DATASETS_DIR)
+    manifest = read_manifest(SHIPPED_DATASETS_DIR)
     assert {r.arithmetic for r in recipes.values() if r.policy != "random"} == {"portable"}
     assert set(recipes) <= set(manifest)
 
