@@ -3,8 +3,8 @@
 A recipe (``datasets/recipes/<env>.json``) names, per dataset kind, the
 behaviour policy (an actor checkpoint, relative to ``datasets/``, or
 ``random``), the collection seed, the size (``steps`` or ``episodes``) and
-optionally the policy's ``arithmetic`` (``torch``, or ``portable`` for the
-same bytes on every CPU).
+optionally the policy's ``arithmetic`` (``portable``, the default, for the
+same bytes on every CPU, or ``torch``).
 Episodes are collected on vectorised environments with one batched policy call
 per step, actions sampled from the stochastic policy, and written with
 ``minari.create_dataset_from_buffers`` (HDF5, Minari's default storage).
@@ -64,10 +64,10 @@ class DatasetRecipe:
     """Collect complete episodes until at least this many transitions."""
     episodes: int | None = None
     """Or collect exactly this many episodes."""
-    arithmetic: str = "torch"
-    """How the policy's actions are computed: ``torch`` (float32, the CPU's kernels: the same bytes only on
-    machines of the same floating-point path) or ``portable`` (:class:`~offirl_bench.nn.PortableActor`: the same
-    bytes on every CPU)."""
+    arithmetic: str = "portable"
+    """How the policy's actions are computed: ``portable`` (:class:`~offirl_bench.nn.PortableActor`: the same
+    bytes on every CPU) or ``torch`` (float32, the CPU's kernels: faster, and the same bytes only on machines of
+    the same floating-point path)."""
 
     def __post_init__(self):
         if self.arithmetic not in ARITHMETIC:
@@ -88,7 +88,7 @@ def load_recipes(datasets_dir: Path | None = None) -> dict[str, DatasetRecipe]:
 
 
 def policy_act_fn(
-    policy: str, env_id: str, datasets_dir: Path, deterministic: bool, seed: int, arithmetic: str = "torch"
+    policy: str, env_id: str, datasets_dir: Path, deterministic: bool, seed: int, arithmetic: str = "portable"
 ) -> Callable[[np.ndarray], np.ndarray]:
     """A batched action function for a recipe's policy (``random`` or an actor checkpoint), in the recipe's
     ``arithmetic``."""

@@ -113,15 +113,13 @@ def test_the_portable_actor_acts_as_the_torch_actor_does():
 
 
 def test_a_portable_build_is_the_same_bytes_under_other_cpu_kernels(empty_store):
-    """``arithmetic: portable`` builds the same dataset with ATen and MKL held to their most basic code paths
-    (what another CPU would take), in a process of its own, as here."""
+    """A recipe that names no ``arithmetic`` builds portably: the same dataset with ATen and MKL held to their
+    most basic code paths (what another CPU would take), in a process of its own, as here."""
     import subprocess
     import sys
 
     recipe_path = make_tiny_recipe(empty_store / "datasets")
-    recipe = json.loads(recipe_path.read_text())
-    recipe["datasets"]["medium"]["arithmetic"] = "portable"
-    recipe_path.write_text(json.dumps(recipe))
+    assert "arithmetic" not in json.loads(recipe_path.read_text())["datasets"]["medium"]
     here = build_env_datasets("hopper", steps=300, kinds=("medium",))["offirl/hopper/medium-v0"]["sha256"]
     script = (
         "from offirl_bench.dataset_builder import build_env_datasets as b; "
