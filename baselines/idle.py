@@ -42,6 +42,7 @@ class IdleConfig:
         "compose_from": Bound(0, 1, high_open=True),
         "resample_pool": AT_LEAST_ONE,
         "input_clip": NON_NEGATIVE,
+        "evaluator_weight_decay": NON_NEGATIVE,
     }
 
     hidden: int = 64
@@ -106,6 +107,9 @@ class IdleConfig:
     On ant-mixed, 72 of the 105 state dimensions (contact forces) are zero on over 90% of the rows, so their rare
     non-zero values stand 10-60 standard deviations out. A clamp at 3 delays E's drift there but does not stop it
     (``leaderboard/idle-mmd/README.md``, the ``dims`` probe), so it is off by default."""
+    evaluator_weight_decay: float = 0.0
+    """L2 weight decay of E's optimiser (Adam's ``weight_decay``); 0: none (the paper). It pulls E's logits toward
+    0 (odds 1) where the data do not hold them up, so rare inputs (Ant's contact forces) move its odds less."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
@@ -176,7 +180,7 @@ class Idle(nn.Module):
         self.register_buffer("obs_std", obs_std.float().clamp_min(1e-6))
         self.register_buffer("act_mean", act_mean.float())
         self.register_buffer("act_std", act_std.float().clamp_min(1e-6))
-        self.e_opt = fused_adam(self.evaluator.parameters(), config.lr)
+        self.e_opt = fused_adam(self.evaluator.parameters(), config.lr, config.evaluator_weight_decay)
         self.g_opt = fused_adam(self.generator_net.parameters(), config.lr)
         self.discount = learned_discount(config, discount)
         """The discount E and G learn (``compose_from`` when it is below the occupancy's)."""

@@ -309,3 +309,18 @@ def test_a_composed_sample_stays_at_the_terminal_state_it_reaches():
     generator = torch.Generator().manual_seed(0)
     s_plus, _ = compose(step, torch.zeros(2000, 1), 0.99, generator, terminated=lambda s: (s >= 3).squeeze(-1))
     assert s_plus.max().item() == 3 and (s_plus == 3).float().mean().item() > 0.95
+
+
+def evaluator_weight_norm(idle) -> float:
+    return torch.cat([p.detach().flatten() for p in idle.evaluator.parameters()]).norm().item()
+
+
+def test_weight_decay_on_e_keeps_the_closed_form_and_shrinks_its_weights():
+    """``evaluator_weight_decay`` (L2 on E's weights) still tracks the linear-Gaussian occupancy ratio, and E's
+    weights end smaller than the same training's without it."""
+    g = 0.5
+    idle, _ = trained_idle(g, "weighted_mle", evaluator_weight_decay=1e-3)
+    assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8
+    plain, _ = trained_idle(g, "weighted_mle", updates=300)
+    decayed, _ = trained_idle(g, "weighted_mle", updates=300, evaluator_weight_decay=0.1)
+    assert evaluator_weight_norm(decayed) < 0.9 * evaluator_weight_norm(plain)
