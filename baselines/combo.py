@@ -52,6 +52,13 @@ class LearnerConfig:
     """Decay of a running (Polyak) average of the actor's weights that is the policy the agent acts with and is
     scored on, e.g. 0.999 (an average over about the last 1000 updates); 0: the actor itself (the paper). Training
     and model rollouts always use the actor itself."""
+    compile_critics: bool = False
+    """``torch.compile`` the critics' forward pass (inductor fuses the layer norm and activations around the
+    matrix products, which take most of an update's time in small kernels); on in the standard budget. It changes
+    no result beyond the order of floating-point sums (as a thread count does). Where no compiler is there (a C++
+    compiler on the CPU, Triton on CUDA), it warns once and the critics run eagerly. Measured: 1.31-1.37x the
+    learner's updates per second (median of 8 interleaved blocks of the standard update, one thread, beside two
+    runs; issue 12's note of session 17); the first updates wait 20-30 s for the compile."""
     critic_layer_norm: bool = False
     """Layer normalisation in the critics' hidden layers, which bounds how far Q can extrapolate off the data
     (Ball et al. 2023, RLPD); off in the paper and in COMBO, on in the standard budget (issue 12's curves: with it,
@@ -158,6 +165,7 @@ class ComboConfig:
             "updates": 100_000,
             "learner.expert_fraction": 0.25,
             "learner.critic_layer_norm": True,
+            "learner.compile_critics": True,
             "eval_every": 5_000,
         },
         "paper": {
@@ -212,6 +220,8 @@ class ComboLearner:
         obs_dim, act_dim = real.obs.shape[1], real.action.shape[1]
         sac = SAC(obs_dim, act_dim, sac_config(config), torch.as_tensor(action_low), torch.as_tensor(action_high))
         self.sac = sac.to(device).reset_parameters(generator)
+        if config.compile_critics:
+            self.sac.compile_critics(device)
         self.actor_schedule = actor_schedule(self.sac.actor_opt, config.actor_lr_decay, total_updates)
         averaged = config.policy_average > 0
         self.policy = copy.deepcopy(self.sac.actor).requires_grad_(False) if averaged else self.sac.actor

@@ -7,7 +7,11 @@ over all members is a single batched matrix multiply.
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import os
+import shutil
+import sys
 
 import numpy as np
 import torch
@@ -35,6 +39,27 @@ def autocast(device: torch.device | str, precision: str):
     """The forward passes' precision context: bfloat16 autocast for ``precision="bfloat16"``, else a no-op."""
     device_type = device if isinstance(device, str) else device.type
     return torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
+
+
+def compiler_available(device: torch.device) -> bool:
+    """Whether ``torch.compile`` can build kernels for ``device``: Triton for CUDA, a C++ compiler for the CPU."""
+    if device.type == "cuda":
+        return importlib.util.find_spec("triton") is not None
+    return any(shutil.which(name) for name in (os.environ.get("CXX", ""), "g++", "c++", "clang++") if name)
+
+
+def compile_modules(modules: list[nn.Module], device: torch.device, what: str) -> bool:
+    """``torch.compile`` each module's forward in place (the same parameters and ``state_dict`` keys) when a
+    compiler for ``device`` is there; else one warning line naming ``what``, and the modules stay eager. Returns
+    whether they were compiled."""
+    if not compiler_available(device):
+        print(
+            f"offirl-bench: warning: no compiler for {device.type} (torch.compile), {what} run eagerly", file=sys.stderr
+        )
+        return False
+    for module in modules:
+        module.compile(dynamic=False)
+    return True
 
 
 def fused_adam(params, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:

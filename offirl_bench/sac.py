@@ -15,7 +15,15 @@ from typing import Literal
 import torch
 from torch import nn
 
-from offirl_bench.nn import EnsembleMLP, SquashedGaussianActor, autocast, fused_adam, init_parameters, polyak_update
+from offirl_bench.nn import (
+    EnsembleMLP,
+    SquashedGaussianActor,
+    autocast,
+    compile_modules,
+    fused_adam,
+    init_parameters,
+    polyak_update,
+)
 
 CriticRegulariser = Callable[["SAC", dict[str, torch.Tensor], torch.Tensor], tuple[torch.Tensor, dict]]
 
@@ -78,6 +86,10 @@ class SAC(nn.Module):
         init_parameters(self.critic, generator)
         self.critic_target.load_state_dict(self.critic.state_dict())
         return self
+
+    def compile_critics(self, device: torch.device) -> bool:
+        """``torch.compile`` the critics and their targets (see :func:`~offirl_bench.nn.compile_modules`)."""
+        return compile_modules([self.critic, self.critic_target], device, "the critics")
 
     def q_values(self, obs: torch.Tensor, action: torch.Tensor, target: bool = False) -> torch.Tensor:
         """Both critics' values, shape ``(2, batch)``; obs and action may carry a leading member axis."""

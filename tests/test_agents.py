@@ -343,3 +343,43 @@ def test_cameron_rolls_out_once_per_iteration_or_on_the_learners_schedule(rollou
         patch.setattr(ComboLearner, "rollout", counted)
         agent.fit(mixed_data[False], logger=Logger(tmp_path, quiet=True))
     assert rounds == [0, 10, 20]
+
+
+def sac_after_updates(compiled: bool, updates: int = 3):
+    """A small SAC with layer-norm critics after ``updates`` steps on one fixed batch, and its critic losses."""
+    import torch
+
+    from offirl_bench.sac import SAC, SACConfig
+
+    generator = torch.Generator().manual_seed(0)
+    sac = SAC(11, 3, SACConfig(hidden=16, layers=2, critic_layer_norm=True)).reset_parameters(generator)
+    if compiled:
+        assert sac.compile_critics(torch.device("cpu"))
+    batch = {"obs": torch.randn(32, 11, generator=generator), "action": torch.rand(32, 3, generator=generator)}
+    batch.update(next_obs=batch["obs"] + 0.1, reward=torch.randn(32, generator=generator), done=torch.zeros(32))
+    losses = [sac.update(batch, generator=generator)["critic_loss"].item() for _ in range(updates)]
+    return sac, losses
+
+
+@pytest.mark.slow
+def test_compiled_critics_learn_as_the_eager_ones_do_and_save_the_same_keys():
+    """``compile_critics`` changes the order of floating-point sums only: the same losses to 1e-4 relative, and
+    a ``state_dict`` an eager SAC loads."""
+    eager, eager_losses = sac_after_updates(compiled=False)
+    compiled, compiled_losses = sac_after_updates(compiled=True)
+    assert compiled_losses == pytest.approx(eager_losses, rel=1e-4)
+    assert compiled.state_dict().keys() == eager.state_dict().keys()
+    eager.load_state_dict(compiled.state_dict())
+
+
+def test_critics_run_eagerly_with_one_warning_where_no_compiler_is_there(monkeypatch, capsys):
+    import torch
+
+    from offirl_bench import nn as suite_nn
+    from offirl_bench.sac import SAC, SACConfig
+
+    monkeypatch.setattr(suite_nn.shutil, "which", lambda name: None)
+    sac = SAC(11, 3, SACConfig(hidden=8, layers=1))
+    assert not sac.compile_critics(torch.device("cpu"))
+    assert capsys.readouterr().err.count("no compiler for cpu") == 1
+    assert sac.critic._compiled_call_impl is None

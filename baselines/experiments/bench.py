@@ -110,10 +110,13 @@ def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10, 
     return learner_step(config)
 
 
-def standard_learner_step(precision: str = "float32"):
+def standard_learner_step(precision: str = "float32", compiled: bool = True):
     """One update of the learner as the ``standard`` budget sets it (3x64, batch 512, layer-normalised critics, a
-    quarter of the real rows from expert rows; the timed updates fall between two rounds of model rollouts)."""
-    config = LearnerConfig(lr=3e-4, critic_layer_norm=True, expert_fraction=0.25, precision=precision)
+    quarter of the real rows from expert rows, critics compiled; the timed updates fall between two rounds of
+    model rollouts). ``compiled=False``: the critics run eagerly."""
+    config = LearnerConfig(
+        lr=3e-4, critic_layer_norm=True, expert_fraction=0.25, compile_critics=compiled, precision=precision
+    )
     return learner_step(config, expert_rows=ROWS // 20)
 
 
@@ -146,8 +149,12 @@ def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 2
 
 CASES = {  # name: (the step's maker, the precision of its matrix products)
     "combo learner, paper sizes (3x64, batch 512, 10 actions)": (lambda: combo_learner_step(64, 3, 512), "float32"),
-    "combo learner, standard budget (layer norm, expert rows)": (standard_learner_step, "float32"),
-    "combo learner, standard budget, bfloat16": (lambda: standard_learner_step("bfloat16"), "bfloat16"),
+    "combo learner, standard budget (layer norm, expert rows, compiled critics)": (standard_learner_step, "float32"),
+    "combo learner, standard budget, eager critics": (lambda: standard_learner_step(compiled=False), "float32"),
+    "combo learner, standard budget, bfloat16, eager critics": (
+        lambda: standard_learner_step("bfloat16", compiled=False),
+        "bfloat16",
+    ),
     "combo learner, 3x256, batch 256, 10 actions": (lambda: combo_learner_step(256, 3, 256), "float32"),
     "combo learner, paper sizes, bfloat16": (lambda: combo_learner_step(64, 3, 512, precision="bfloat16"), "bfloat16"),
     "combo learner, 3x256, bfloat16": (lambda: combo_learner_step(256, 3, 256, precision="bfloat16"), "bfloat16"),
