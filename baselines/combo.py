@@ -56,9 +56,10 @@ class LearnerConfig:
     """``torch.compile`` the critics' forward pass (inductor fuses the layer norm and activations around the
     matrix products, which take most of an update's time in small kernels); on in the standard budget. It changes
     no result beyond the order of floating-point sums (as a thread count does). Where no compiler is there (a C++
-    compiler on the CPU, Triton on CUDA), it warns once and the critics run eagerly. Measured: 1.31-1.37x the
-    learner's updates per second (median of 8 interleaved blocks of the standard update, one thread, beside two
-    runs; issue 12's note of session 17); the first updates wait 20-30 s for the compile."""
+    compiler on the CPU, Triton on CUDA), it warns once and the critics run eagerly. Measured: 1.23x the
+    learner's updates per second (median ratio over 12 interleaved blocks of 15 standard updates, one thread,
+    beside two runs; the ratios spread 0.99-1.82; issue 12's note of session 17); the first updates wait 20-30 s
+    for the compile."""
     critic_layer_norm: bool = False
     """Layer normalisation in the critics' hidden layers, which bounds how far Q can extrapolate off the data
     (Ball et al. 2023, RLPD); off in the paper and in COMBO, on in the standard budget (issue 12's curves: with it,

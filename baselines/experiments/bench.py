@@ -177,6 +177,7 @@ def run_benchmarks(repeats: int = 5, only: list[str] | None = None) -> list[dict
         if only and not any(text in name for text in only):
             continue
         step = make()
+        step()  # a compiled module's first call compiles it; made under the flop counter's mode, it stays eager
         flops = flops_of(step)
         rows.append(
             {
