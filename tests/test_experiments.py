@@ -25,3 +25,14 @@ def test_critic_probe_reads_the_runs_critics_and_its_values_obey_the_bellman_sum
     tail = absorbing_reward(agent.config.absorbing_cost, agent.config.reward_form) / (1 - gamma)
     expected_last = reward[-1] + gamma * (tail if episode["terminated"] else 0.0)
     assert values[-1] == pytest.approx(expected_last)
+
+
+def test_the_bench_times_its_cases_in_turn_every_round():
+    """Round-robin blocks: a change of load between rounds falls on every case, so one run's ratios compare."""
+    from baselines.experiments.bench import interleaved_rates
+
+    calls = []
+    steps = {"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}
+    rates = interleaved_rates(steps, repeats=3, per_repeat=2, warmup=1)
+    assert calls == ["a", "b"] + ["a", "a", "b", "b"] * 3
+    assert rates.keys() == {"a", "b"} and all(rate > 0 for rate in rates.values())

@@ -73,19 +73,22 @@ def matmul_gflops(size: int = 1024, repeats: int = 20, dtype: torch.dtype = torc
     return 2 * size**3 / statistics.median(times) / 1e9
 
 
-def rate(step, repeats: int = 5, per_repeat: int = 30, warmup: int = 10) -> float:
-    """Median calls per second of ``step`` over ``repeats`` timed blocks (``--threads auto`` follows the load
-    between blocks, as a run's progress bar lets it)."""
-    for _ in range(warmup):
-        step()
-    rates = []
-    for _ in range(repeats):
-        adapt_threads()
-        start = time.perf_counter()
-        for _ in range(per_repeat):
+def interleaved_rates(steps: dict, repeats: int = 5, per_repeat: int = 30, warmup: int = 10) -> dict[str, float]:
+    """Median calls per second of each step over ``repeats`` rounds, every round timing one block of
+    ``per_repeat`` calls of each step in turn, so that a change of the machine's load between rounds falls on
+    every case alike and their ratios stay comparable (``--threads auto`` follows the load between blocks)."""
+    for step in steps.values():
+        for _ in range(warmup):
             step()
-        rates.append(per_repeat / (time.perf_counter() - start))
-    return statistics.median(rates)
+    rates: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(repeats):
+        for name, step in steps.items():
+            adapt_threads()
+            start = time.perf_counter()
+            for _ in range(per_repeat):
+                step()
+            rates[name].append(per_repeat / (time.perf_counter() - start))
+    return {name: statistics.median(values) for name, values in rates.items()}
 
 
 def flops_of(step) -> int:
@@ -166,30 +169,31 @@ CASES = {  # name: (the step's maker, the precision of its matrix products)
 
 
 def run_benchmarks(repeats: int = 5, only: list[str] | None = None) -> list[dict]:
-    """Measure every case; returns one row each with the median rate and the matmul-bound rate.
+    """Measure every case (interleaved, :func:`interleaved_rates`); returns one row each with the median rate and
+    the matmul-bound rate.
 
     A bfloat16 case's limit takes all its products at the bfloat16 rate (its
     input layer and head are float32), so it bounds the rate from above.
     """
     peaks = {name: matmul_gflops(dtype=getattr(torch, name)) for name in ("float32", "bfloat16")}
-    rows = []
-    for name, (make, precision) in CASES.items():
-        if only and not any(text in name for text in only):
-            continue
-        step = make()
-        step()  # a compiled module's first call compiles it; made under the flop counter's mode, it stays eager
-        flops = flops_of(step)
-        rows.append(
-            {
-                "case": name,
-                "updates_per_s": rate(step, repeats=repeats),
-                "gflop_per_update": flops / 1e9,
-                "matmul_limit_per_s": peaks[precision] * 1e9 / flops,
-                "matmul_gflops": peaks[precision],
-                "precision": precision,
-            }
-        )
-    return rows
+    chosen = {name: case for name, case in CASES.items() if not only or any(text in name for text in only)}
+    steps, flops = {}, {}
+    for name, (make, _) in chosen.items():
+        steps[name] = make()
+        steps[name]()  # a compiled module's first call compiles it; made under the flop counter's mode, it stays eager
+        flops[name] = flops_of(steps[name])
+    rates = interleaved_rates(steps, repeats=repeats)
+    return [
+        {
+            "case": name,
+            "updates_per_s": rates[name],
+            "gflop_per_update": flops[name] / 1e9,
+            "matmul_limit_per_s": peaks[precision] * 1e9 / flops[name],
+            "matmul_gflops": peaks[precision],
+            "precision": precision,
+        }
+        for name, (_, precision) in chosen.items()
+    ]
 
 
 def register(commands) -> None:
