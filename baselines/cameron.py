@@ -44,9 +44,9 @@ class CameronConfig(LearnedCostConfig):
     33.1 / 33.7; on the learner's schedule, seed 0: final 86.0, last five 94.4, every final episode 715-1000
     steps (``leaderboard/diagnostics/cameron-learner-rollouts``, on a Hopper build that is not the manifest's).
     The same run without the Idle sources (``f_A=0 f_B=0``) scored 87.3, last five 101.8: at one seed, Idle's
-    samples do not help the cost. Session 16, on the manifest's (portable) data, the learner's schedule: final
-    55.3 / 26.4 (seeds 0-1), best 95.3 / 103.0, both curves swinging between the expert's level and 10-30 after
-    50k updates (``leaderboard/results/hopper-mixed/cameron``).
+    samples do not help the cost. Sessions 16-17, on the manifest's (portable) data, the learner's schedule: final
+    55.3 / 26.4 / 106.6 (seeds 0-2, mean 62.8), best 95.3 / 103.0 / 106.6, every curve swinging between the
+    expert's level and 0-30 after 50k updates (``leaderboard/results/hopper-mixed/cameron``).
     """
 
     iterations: int = 40
