@@ -109,7 +109,10 @@ class IdleConfig:
     (``leaderboard/idle-mmd/README.md``, the ``dims`` probe), so it is off by default."""
     evaluator_weight_decay: float = 0.0
     """L2 weight decay of E's optimiser (Adam's ``weight_decay``); 0: none (the paper). It pulls E's logits toward
-    0 (odds 1) where the data do not hold them up, so rare inputs (Ant's contact forces) move its odds less."""
+    0 (odds 1) where the data do not hold them up, so rare inputs (Ant's contact forces) move its odds less.
+    Measured on ant-mixed (``leaderboard/idle-mmd/README.md``, the ``dims`` probe, session 17): 1e-3 and 1e-2
+    stop E's drift (its resampled pairs stay within 0.76-1.51x the data marginal, where 0 reaches 4.7x) only by
+    keeping its odds near constant, and 1e-4 drifts as 0 does; so it stays 0."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
