@@ -11,7 +11,7 @@ from baselines.common import TorchAgent, actor_for, data_dims, sample_rows, to_t
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
-from offirl_bench.nn import fused_adam
+from offirl_bench.nn import descend, fused_adam
 
 
 @dataclass
@@ -72,9 +72,7 @@ class BC(TorchAgent):
         while self.updates < self.config.updates:
             batch = sample_rows(expert, self.config.batch_size, self.generator)
             bc_loss = (self.actor.deterministic(batch["obs"]) - batch["action"]).pow(2).mean()
-            self.optimiser.zero_grad(set_to_none=True)
-            bc_loss.backward()
-            self.optimiser.step()
+            descend(self.optimiser, bc_loss)
             self.updates += 1
             if self.updates % self.config.log_every == 0:
                 logger.log(self.updates, {"bc_loss": bc_loss.item()})

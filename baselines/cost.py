@@ -20,7 +20,7 @@ from baselines.common import sample_rows, to_tensors
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from offirl_bench.data import OfflineData
 from offirl_bench.logger import Logger
-from offirl_bench.nn import autocast, fused_adam, init_parameters, mlp
+from offirl_bench.nn import autocast, descend, fused_adam, init_parameters, mlp
 
 
 class CostNetwork(nn.Module):
@@ -121,9 +121,7 @@ class LearnedCost:
         """One optimiser step on ``loss(net, expert, other)`` (forward passes at the learner's precision)."""
         with autocast(self.device, self.config.learner.precision):
             value = loss(self.net, expert, other)
-        self.optimiser.zero_grad(set_to_none=True)
-        value.backward()
-        self.optimiser.step()
+        descend(self.optimiser, value)
         return value.detach()
 
     def train(

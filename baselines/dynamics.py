@@ -31,7 +31,7 @@ from torch.nn import functional as F
 from baselines.termination import termination_fn
 from offirl_bench.config import AT_LEAST_ONE, POSITIVE
 from offirl_bench.data import Transitions
-from offirl_bench.nn import EnsembleLinear, autocast, fused_adam, init_parameters
+from offirl_bench.nn import EnsembleLinear, autocast, descend, fused_adam, init_parameters
 from offirl_bench.results import save_torch_atomically
 
 WEIGHT_DECAYS = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
@@ -175,9 +175,7 @@ def train_dynamics(
                 torch.randint(len(train), (config.members, config.batch_size), generator=generator, device=device)
             ]
             loss = model.loss(obs[idx], action[idx], target[idx])
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
+            descend(optimiser, loss)
             if progress is not None:
                 progress.update(1)
         errors = holdout_mse(model, obs[holdout], action[holdout], target[holdout])

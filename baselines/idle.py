@@ -11,6 +11,7 @@ standardised states and actions; :meth:`Idle.generate` returns raw ones.
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Literal
@@ -20,7 +21,17 @@ from torch import nn
 from torch.nn import functional as F
 
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Bound
-from offirl_bench.nn import LOG_STD_MAX, LOG_STD_MIN, autocast, fused_adam, init_parameters, mlp, polyak_update
+from offirl_bench.errors import UserError
+from offirl_bench.nn import (
+    LOG_STD_MAX,
+    LOG_STD_MIN,
+    autocast,
+    descend,
+    fused_adam,
+    init_parameters,
+    mlp,
+    polyak_update,
+)
 
 PolicySampler = Callable[[torch.Tensor], torch.Tensor]
 GeneratorLoss = Literal["adversarial", "weighted_mle"]
@@ -43,6 +54,7 @@ class IdleConfig:
         "resample_pool": AT_LEAST_ONE,
         "input_clip": NON_NEGATIVE,
         "evaluator_weight_decay": NON_NEGATIVE,
+        "negatives": AT_LEAST_ONE,
     }
 
     hidden: int = 64
@@ -113,8 +125,25 @@ class IdleConfig:
     Measured on ant-mixed (``leaderboard/idle-mmd/README.md``, the ``dims`` probe, session 17): 1e-3 and 1e-2
     stop E's drift (its resampled pairs stay within 0.76-1.51x the data marginal, where 0 reaches 4.7x) only by
     keeping its odds near constant, and 1e-4 drifts as 0 does; so it stays 0."""
+    evaluator_loss: Literal["c_learning", "td_infonce"] = "c_learning"
+    """How E learns. ``c_learning`` (the paper's): a classifier trained by C-learning's bootstrapped cross-entropy,
+    whose odds ``E / (1 - E)`` are the ratio ``rho / P_D``. ``td_infonce``: temporal-difference InfoNCE (Zheng,
+    Salakhutdinov and Eysenbach, *Contrastive Difference Predictive Coding*, ICLR 2024), a cross-entropy over
+    ``negatives`` pairs of ``D`` per row: the one-step term's positive is the next pair, and the bootstrapped term's
+    targets are the softmax of E's target copy at the next state over the same pairs, so no odds enter the loss
+    unbounded (C-learning's ``w_c`` is clipped at ``clip_scale / (1 - g)``). Its ``exp(logit)`` is the ratio up
+    to a factor per conditioning state, which resampling's softmax cancels and G's odds ``w_d`` divide out over
+    the negatives. The adversarial term (``lam``) is a classifier's, so it must be 0; with
+    ``sample_by=resampling`` G is not trained, since nothing reads it."""
+    negatives: int = 64
+    """Pairs of ``D`` in each row's softmax under ``evaluator_loss=td_infonce`` (the first of the batch's future
+    pairs); one update evaluates E on ``3 x batch_size x negatives`` (condition, pair) rows."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
+
+    def __post_init__(self):
+        if self.evaluator_loss == "td_infonce" and self.lam > 0:
+            raise UserError("idle lam (the adversarial term of C-learning's classifier) must be 0 with td_infonce")
 
 
 PairSampler = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
@@ -271,7 +300,11 @@ class Idle(nn.Module):
         noise = torch.randn(mean.shape, generator=generator, device=mean.device)
         return mean + log_std.exp() * noise
 
-    def _generator_loss(self, s, a, hat: torch.Tensor, w_d: torch.Tensor, generator) -> torch.Tensor:
+    def _generator_loss(
+        self, s, a, hat: torch.Tensor, w_d: torch.Tensor, generator, log_normaliser: torch.Tensor | float = 0.0
+    ) -> torch.Tensor:
+        """Weighted MLE of G on the data pairs ``hat`` (odds ``w_d``), or the adversarial ``-log E(G(s))``, E's logit
+        less ``log_normaliser`` (its per-state offset under ``td_infonce``; 0 for C-learning's classifier)."""
         if self.config.generator_loss == "weighted_mle":
             log_weights, mean, log_std = self._mixture(s)
             # per component (batch, K): the diagonal Gaussian's log density of hat, up to a constant
@@ -279,7 +312,7 @@ class Idle(nn.Module):
             log_density = torch.logsumexp(log_weights + component, -1)
             return -(w_d * log_density).mean()
         self.evaluator.requires_grad_(False)
-        loss = F.softplus(-self.logits(s, self._sample_pair(s, generator), a)).mean()
+        loss = F.softplus(log_normaliser - self.logits(s, self._sample_pair(s, generator), a)).mean()
         self.evaluator.requires_grad_(True)
         return loss
 
@@ -349,12 +382,22 @@ class Idle(nn.Module):
     @torch.no_grad()
     def resampling_probabilities(self, s: torch.Tensor, a: torch.Tensor | None, pool: torch.Tensor) -> torch.Tensor:
         """``(len(s), len(pool))``: for each raw state (and the policy's action there) the probability
-        ``∝ E / (1 - E)`` of each raw ``concat(s, a)`` row of ``pool``, all in one evaluator call."""
+        ``∝ E / (1 - E)`` of each raw ``concat(s, a)`` row of ``pool``, all in one pass of E."""
         s_plus, a_plus = pool.split([self.obs_dim, self.act_dim], -1)
-        pairs, m = self._future(s_plus, a_plus), len(pool)
-        actions = None if a is None else a.repeat_interleave(m, 0)
-        log_odds = self.logits(s.repeat_interleave(m, 0), pairs.repeat(len(s), 1), actions)
-        return torch.softmax(log_odds.view(len(s), m), 1)
+        return torch.softmax(self._logits_over(s, a, self._future(s_plus, a_plus)), 1)
+
+    def _logits_over(
+        self, s: torch.Tensor, a: torch.Tensor | None, pairs: torch.Tensor, target: bool = False
+    ) -> torch.Tensor:
+        """``(len(s), len(pairs))``: E's logit of every standardised pair given each raw state (and action). E's
+        first layer is applied to the conditions and to the pairs apart and summed, so that the ``len(s) x
+        len(pairs)`` rows meet only the hidden layers."""
+        net = self.evaluator_target if target and self.evaluator_target is not None else self.evaluator
+        first, rest = net[0], net[1:]
+        condition = self._clipped(self._condition(s, a))
+        weight_condition, weight_pair = first.weight.split([condition.shape[1], pairs.shape[1]], 1)
+        hidden = (condition @ weight_condition.T + first.bias)[:, None] + (self._clipped(pairs) @ weight_pair.T)[None]
+        return rest(hidden).squeeze(-1).float()
 
     def _continuation(self, discount: float | None) -> float:
         return self.continue_probability if discount is None else self.continuation(discount)
@@ -371,6 +414,12 @@ class Idle(nn.Module):
             return self._update(batch, policy, generator)
 
     def _update(self, batch: dict, policy: PolicySampler, generator: torch.Generator | None) -> dict:
+        if self.config.evaluator_loss == "td_infonce":
+            return self._td_infonce_update(batch, policy, generator)
+        return self._c_learning_update(batch, policy, generator)
+
+    def _c_learning_update(self, batch: dict, policy: PolicySampler, generator: torch.Generator | None) -> dict:
+        """E by C-learning's bootstrapped classifier plus the adversarial term, then G on E's odds."""
         g = self.discount
         s_t, a_t, s_t1, s = batch["s_t"], batch["a_t"], batch["s_t1"], batch["s"]
         future = self._future(batch["s_plus"], batch["a_plus"])
@@ -389,21 +438,61 @@ class Idle(nn.Module):
         z_next, z_future, z_hat, z_fake = z.split(n)
         log_e, log_not_e = (lambda x: -F.softplus(-x)), (lambda x: -F.softplus(x))
         done = batch["done"]
-        next_weight = (1 - g) + g * done if self.config.terminal == "absorbing" else 1 - g
-        classifier = next_weight * log_e(z_next) + g * (1 - done) * w_c * log_e(z_future) + log_not_e(z_future)
+        classifier = (
+            self._next_weight(done) * log_e(z_next) + g * (1 - done) * w_c * log_e(z_future) + log_not_e(z_future)
+        )
         adversarial = w_d * log_e(z_hat) + log_not_e(z_fake)
         e_loss = -classifier.mean() - self.config.lam * adversarial.mean()
-        self.e_opt.zero_grad(set_to_none=True)
-        e_loss.backward()
-        self.e_opt.step()
-
+        descend(self.e_opt, e_loss)
         g_loss = self._generator_loss(s, a_s, hat, w_d, generator)
-        self.g_opt.zero_grad(set_to_none=True)
-        g_loss.backward()
-        self.g_opt.step()
+        descend(self.g_opt, g_loss)
+        self._update_target()
+        return {"e_loss": e_loss.detach(), "g_loss": g_loss.detach(), "w_c": w_c.mean()}
+
+    def _td_infonce_update(self, batch: dict, policy: PolicySampler, generator: torch.Generator | None) -> dict:
+        """E by temporal-difference InfoNCE over the batch's first ``negatives`` future pairs, then (when G samples)
+        G on E's logits less their log-mean-exp over the same pairs."""
+        g, m = self.discount, self.config.negatives
+        s_t, a_t, s_t1, done = batch["s_t"], batch["a_t"], batch["s_t1"], batch["done"]
+        negatives = self._future(batch["s_plus"][:m], batch["a_plus"][:m])
+        with torch.no_grad():
+            a_t1 = policy(s_t1)
+            next_pair = self._future(s_t1, a_t1)
+            bootstrap = self._logits_over(s_t1, a_t1, negatives, target=True).softmax(1)
+        z_next = self.logits(s_t, next_pair, a_t)
+        z_negatives = self._logits_over(s_t, a_t, negatives)
+        one_step = z_next - torch.cat([z_next[:, None], z_negatives], 1).logsumexp(1)
+        bootstrapped = (bootstrap * z_negatives.log_softmax(1)).sum(1)
+        e_loss = -(self._next_weight(done) * one_step + g * (1 - done) * bootstrapped).mean()
+        descend(self.e_opt, e_loss)
+        out = {"e_loss": e_loss.detach(), "bootstrap_size": (1 / bootstrap.pow(2).sum(1)).mean()}
+        if self.config.sample_by == "generator":
+            out["g_loss"] = self._normalised_generator_update(batch, policy, negatives, generator)
+        self._update_target()
+        return out
+
+    def _normalised_generator_update(
+        self, batch: dict, policy: PolicySampler, negatives: torch.Tensor, generator: torch.Generator | None
+    ) -> torch.Tensor:
+        """One update of G on E's log-ratio estimate under ``td_infonce``: its logit less the log-mean-exp of its
+        logits over ``negatives``, pairs of ``D``."""
+        s, hat = batch["s"], self._future(batch["s_hat"], batch["a_hat"])
+        with torch.no_grad():
+            a_s = policy(s) if self.config.condition == "state_action" else None
+            log_normaliser = self._logits_over(s, a_s, negatives).logsumexp(1) - math.log(len(negatives))
+            w_d = (self.logits(s, hat, a_s) - log_normaliser).exp().clamp(max=self.max_weight)
+        g_loss = self._generator_loss(s, a_s, hat, w_d, generator, log_normaliser)
+        descend(self.g_opt, g_loss)
+        return g_loss.detach()
+
+    def _next_weight(self, done: torch.Tensor) -> torch.Tensor | float:
+        """The one-step term's weight: ``1 - g``, or with ``terminal=absorbing`` the whole mass at a terminal."""
+        g = self.discount
+        return (1 - g) + g * done if self.config.terminal == "absorbing" else 1 - g
+
+    def _update_target(self) -> None:
         if self.evaluator_target is not None:
             polyak_update(self.evaluator_target, self.evaluator, self.config.target_tau)
-        return {"e_loss": e_loss.detach(), "g_loss": g_loss.detach(), "w_c": w_c.mean()}
 
     def get_extra_state(self) -> dict:
         """Both optimisers' states: ``state_dict()`` holds them beside the weights."""

@@ -100,6 +100,13 @@ def init_parameters(module: nn.Module, generator: torch.Generator) -> nn.Module:
     return module
 
 
+def descend(optimiser: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    """One optimiser step on ``loss``: clear the gradients, backpropagate, step."""
+    optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    optimiser.step()
+
+
 @torch.no_grad()
 def polyak_update(average: nn.Module, online: nn.Module, weight: float) -> None:
     """Move every parameter of ``average`` a fraction ``weight`` of the way to ``online``'s (a target network's

@@ -20,6 +20,7 @@ from offirl_bench.nn import (
     SquashedGaussianActor,
     autocast,
     compile_modules,
+    descend,
     fused_adam,
     init_parameters,
     polyak_update,
@@ -129,23 +130,17 @@ class SAC(nn.Module):
             extra, extra_metrics = critic_regulariser(self, batch, q)
             critic_loss = critic_loss + extra
             metrics.update(extra_metrics)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        descend(self.critic_opt, critic_loss)
 
         action, logp = self.actor.sample(batch["obs"], generator)
         self.critic.requires_grad_(False)
         actor_q = self.q_values(batch["obs"], action).min(0).values
         self.critic.requires_grad_(True)
         actor_loss = (alpha * logp - actor_q).mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_opt.step()
+        descend(self.actor_opt, actor_loss)
 
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
-        self.alpha_opt.zero_grad(set_to_none=True)
-        alpha_loss.backward()
-        self.alpha_opt.step()
+        descend(self.alpha_opt, alpha_loss)
         self._update_target()
         metrics.update(actor_loss=actor_loss.detach(), alpha=alpha, entropy=-logp.detach().mean())
         return metrics

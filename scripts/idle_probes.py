@@ -122,7 +122,8 @@ def odds_probe(policy_name: str, fields: list[str]) -> None:
             )
             w_c = []
         out = run.idle.update(idle_batch(real, run.config.batch_size, run.generator), run.policy_sample, run.generator)
-        w_c.append(out["w_c"].item())
+        if "w_c" in out:  # C-learning's bootstrapped odds; td_infonce has none
+            w_c.append(out["w_c"].item())
 
 
 def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
@@ -131,11 +132,10 @@ def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
     fields = [f for f in rest if f != "mask-sparse"]
     overrides = {"batch_size": 1024, "compose_from": 0.9, "sample_by": "resampling"}
     data, real, scale, truth, run = setup(policy_name, {**overrides, **parse_overrides(IdleConfig, fields)})
-    obs_dim = data.obs.shape[1]
     sparse = np.flatnonzero((np.abs(data.obs) < 1e-8).mean(0) > 0.9)
     dense = np.setdiff1d(np.arange(truth.pairs.shape[1]), sparse)
     if mask:
-        mask_sparse_inputs(run.idle, sparse, obs_dim)
+        mask_sparse_inputs(run.idle, sparse)
 
     def mmds(pairs: np.ndarray) -> np.ndarray:
         return np.array([mmd_squared(pairs[:, cols], truth.pairs[:, cols]) for cols in (slice(None), dense, sparse)])
@@ -160,29 +160,12 @@ def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
             run.idle.update(idle_batch(real, run.config.batch_size, run.generator), run.policy_sample, run.generator)
 
 
-def mask_sparse_inputs(idle, sparse: np.ndarray, obs_dim: int) -> None:
-    """Zero the ``sparse`` state dimensions wherever a state is among E's or G's standardised inputs."""
-    condition_dim = obs_dim + (idle.act_dim if idle.config.condition == "state_action" else 0)
-    keep = torch.ones(condition_dim + idle.future_dim)
-    for offset in (0, condition_dim):
-        keep[offset + sparse] = 0
-    g_keep = keep[:obs_dim]
-    evaluator, generator_net = idle.evaluator, idle.generator_net
-    idle.evaluator = torch.nn.Sequential(MaskInputs(keep), evaluator)
-    if idle.evaluator_target is not None:
-        idle.evaluator_target = torch.nn.Sequential(MaskInputs(keep), idle.evaluator_target)
-    idle.generator_net = torch.nn.Sequential(MaskInputs(g_keep), generator_net)
-
-
-class MaskInputs(torch.nn.Module):
-    """Multiplies its input by a fixed 0/1 mask."""
-
-    def __init__(self, keep: torch.Tensor):
-        super().__init__()
-        self.register_buffer("keep", keep)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * self.keep
+def mask_sparse_inputs(idle, sparse: np.ndarray) -> None:
+    """Zero the ``sparse`` state dimensions wherever a state is among E's or G's standardised inputs: an infinite
+    scale standardises them to 0. G's raw samples are then undefined there, so only an Idle that samples by
+    resampling may be masked."""
+    assert idle.config.sample_by == "resampling", "a masked Idle's generator cannot sample"
+    idle.obs_std[torch.as_tensor(sparse)] = float("inf")
 
 
 @torch.no_grad()

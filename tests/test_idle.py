@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from baselines.idle import IdleConfig, idle_batch, make_idle
+from offirl_bench.errors import UserError
 
 A, B, K, SA, SE = 0.8, 0.5, -0.4, 0.3, 0.3
 C = A + B * K
@@ -324,3 +325,58 @@ def test_weight_decay_on_e_keeps_the_closed_form_and_shrinks_its_weights():
     plain, _ = trained_idle(g, "weighted_mle", updates=300)
     decayed, _ = trained_idle(g, "weighted_mle", updates=300, evaluator_weight_decay=0.1)
     assert evaluator_weight_norm(decayed) < 0.9 * evaluator_weight_norm(plain)
+
+
+def centred_ratio_correlation(idle, g: float, rng, states: int = 20, futures: int = 200) -> float:
+    """The correlation of E's log-ratio with the true one over futures of each state, both centred per state:
+    a log-ratio known up to a constant per state (InfoNCE's) scores as one known exactly."""
+    s = np.repeat(rng.normal(size=(states, 1)), futures, 0)
+    s_plus = rng.normal(size=(states * futures, 1))
+    with torch.no_grad():
+        predicted = idle.log_ratio(as_tensor(s), as_tensor(s_plus), as_tensor(K * s_plus)).numpy()
+    truth = true_log_ratio(s, s_plus, g).reshape(-1)
+    predicted, truth = (x.reshape(states, futures) for x in (predicted, truth))
+    centred = [x - x.mean(1, keepdims=True) for x in (predicted, truth)]
+    return np.corrcoef(centred[0].reshape(-1), centred[1].reshape(-1))[0, 1]
+
+
+def test_td_infonce_logits_track_the_occupancy_ratio_and_its_odds_train_the_generator():
+    """``evaluator_loss=td_infonce``: E's logits track the closed-form log-ratio up to a constant per state, pairs
+    of ``D`` resampled by them follow the occupancy, and so do G's samples, trained on odds normalised over the
+    negatives."""
+    g = 0.5
+    idle, generator = trained_idle(g, "weighted_mle", 1500, evaluator_loss="td_infonce", lam=0, negatives=32)
+    assert centred_ratio_correlation(idle, g, np.random.default_rng(1)) > 0.9
+    assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
+    pool = torch.cat([idle.data[0][:1024], idle.data[1][:1024]], -1)
+    s_plus, _ = idle.resampled(torch.full((1000, 1), 1.5), pool, generator=generator)
+    truth = true_occupancy_samples(1.5, 3000, np.random.default_rng(3), g)
+    assert s_plus.mean().item() == pytest.approx(truth.mean(), abs=0.15)
+
+
+def test_td_infonce_leaves_an_unread_generator_untrained():
+    """With ``sample_by=resampling`` nothing reads G, so ``td_infonce`` does not train it."""
+    idle, _ = trained_idle(0.5, "weighted_mle", 20, sample_by="resampling", evaluator_loss="td_infonce", lam=0)
+    data, seeded = linear_gaussian_data(20_000, np.random.default_rng(0)), torch.Generator().manual_seed(0)
+    untrained = make_idle(data, 0.5, idle.config, seeded)
+    assert all(torch.equal(a, b) for a, b in zip(idle.generator_net.parameters(), untrained.generator_net.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(idle.evaluator.parameters(), untrained.evaluator.parameters()))
+
+
+def test_td_infonce_refuses_the_classifiers_adversarial_term():
+    with pytest.raises(UserError, match="lam"):
+        IdleConfig(evaluator_loss="td_infonce")
+
+
+@pytest.mark.parametrize("condition", ["state", "state_action"])
+def test_logits_over_every_pair_equal_e_on_the_concatenated_rows(condition):
+    """``_logits_over`` applies E's first layer to conditions and pairs apart; it must give E's logits of the
+    concatenated rows, with clamped inputs too."""
+    data = linear_gaussian_data(1000, np.random.default_rng(0))
+    config = IdleConfig(condition=condition, input_clip=1.0, target_tau=0.5)
+    idle = make_idle(data, 0.5, config, torch.Generator().manual_seed(0))
+    s, a, pairs = 3 * torch.randn(7, 1), torch.randn(7, 1), 3 * torch.randn(5, 2)
+    with torch.no_grad():
+        split = idle._logits_over(s, a, pairs)
+        rows = idle.logits(s.repeat_interleave(5, 0), pairs.repeat(7, 1), a.repeat_interleave(5, 0)).view(7, 5)
+    torch.testing.assert_close(split, rows)

@@ -20,7 +20,7 @@ from baselines.combo import ComboLearner, LearnerConfig
 from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
 from offirl_bench.data import Transitions
 from offirl_bench.errors import UserError
-from offirl_bench.nn import fused_adam
+from offirl_bench.nn import descend, fused_adam
 from offirl_bench.options import add_threads_option, set_threads
 from offirl_bench.results import write_file_atomically
 from offirl_bench.threads import adapt_threads
@@ -143,9 +143,7 @@ def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 2
 
     def step():
         loss = model.loss(obs, action, target)
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        optimiser.step()
+        descend(optimiser, loss)
 
     return step
 
