@@ -134,7 +134,10 @@ class IdleConfig:
     unbounded (C-learning's ``w_c`` is clipped at ``clip_scale / (1 - g)``). Its ``exp(logit)`` is the ratio up
     to a factor per conditioning state, which resampling's softmax cancels and G's odds ``w_d`` divide out over
     the negatives. The adversarial term (``lam``) is a classifier's, so it must be 0; with
-    ``sample_by=resampling`` G is not trained, since nothing reads it."""
+    ``sample_by=resampling`` G is not trained, since nothing reads it. Measured (``leaderboard/idle-mmd/README.md``,
+    the ``dims`` probe, session 18): on ant-mixed it does not run away where C-learning does (0.64-1.61x the data
+    marginal against up to 4.7x), but it stays close to flat there; on hopper-mixed it is level with C-learning
+    (0.66 against 0.64x at 3000 updates), and with a fast target copy it drifts too. So it is not the default."""
     negatives: int = 64
     """Pairs of ``D`` in each row's softmax under ``evaluator_loss=td_infonce`` (the first of the batch's future
     pairs); one update evaluates E on ``3 x batch_size x negatives`` (condition, pair) rows."""

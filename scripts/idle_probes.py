@@ -138,7 +138,9 @@ def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
         mask_sparse_inputs(run.idle, sparse)
 
     def mmds(pairs: np.ndarray) -> np.ndarray:
-        return np.array([mmd_squared(pairs[:, cols], truth.pairs[:, cols]) for cols in (slice(None), dense, sparse)])
+        """MMD² on all, dense and sparse features (NaN where an environment has no sparse ones)."""
+        parts = (slice(None), dense, sparse)
+        return np.array([mmd_squared(pairs[:, c], truth.pairs[:, c]) if pairs[:, c].size else np.nan for c in parts])
 
     draws = [data_marginal_pairs(data, 200, np.random.default_rng(100 + k)) / scale for k in range(5)]
     marginal = np.mean([mmds(pairs) for pairs in draws], 0)
