@@ -16,6 +16,10 @@ features, on the dense ones and on the sparse ones (state dimensions that are ze
 Ant's contact forces), each over the data marginal's on the same features, and the effective sample size.
 ``mask-sparse`` zeroes the sparse dimensions of E's and G's inputs: does E drift by reading them?
 
+``marginal POLICY``: the spread of the measurement itself: MMD² to the g 0.9 truth of 20 single draws of 200
+pairs from the data marginal, and the means of consecutive pairs of them (as ``dims`` takes two draws) over their
+overall mean.
+
 All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment. Run from the
 repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``, or ``TASK=halfcheetah-mixed
 .venv/bin/python scripts/idle_probes.py pool step-0270000 7500 batch_size=1024``.
@@ -170,6 +174,20 @@ def mask_sparse_inputs(idle, sparse: np.ndarray) -> None:
     idle.obs_std[torch.as_tensor(sparse)] = float("inf")
 
 
+def marginal_probe(policy_name: str) -> None:
+    """MMD² of 20 single data-marginal draws to one truth, and the means of two over the overall mean."""
+    data, _, scale, truth, _ = setup(policy_name, {"sample_by": "resampling"})
+    draws = np.array(
+        [
+            mmd_squared(data_marginal_pairs(data, 200, np.random.default_rng(1000 + k)) / scale, truth.pairs)
+            for k in range(20)
+        ]
+    )
+    print("single draws", np.round(draws, 4))
+    print(f"mean {draws.mean():.4f} sd {draws.std():.4f} min {draws.min():.4f} max {draws.max():.4f}")
+    print("means of two draws over the mean:", np.round(draws.reshape(10, 2).mean(1) / draws.mean(), 2), flush=True)
+
+
 @torch.no_grad()
 def effective_sample_size(run, policy) -> float:
     """The median over the start states of ``1 / sum(p^2)``, ``p`` the resampling's probabilities over the pool."""
@@ -184,5 +202,7 @@ if __name__ == "__main__":
         pool_probe(name, int(rest[0]), rest[1:])
     elif command == "dims":
         dims_probe(name, int(rest[0]), rest[1:])
+    elif command == "marginal":
+        marginal_probe(name)
     else:
         odds_probe(name, rest)
