@@ -147,7 +147,10 @@ class IdleConfig:
 
     def __post_init__(self):
         if self.evaluator_loss == "td_infonce" and self.lam > 0:
-            raise UserError("idle lam (the adversarial term of C-learning's classifier) must be 0 with td_infonce")
+            raise UserError(
+                "lam must be 0 with evaluator_loss=td_infonce (it weighs the adversarial term of C-learning's "
+                "classifier): set lam=0 too"
+            )
 
 
 PairSampler = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
