@@ -137,8 +137,9 @@ class IdleConfig:
     ``sample_by=resampling`` G is not trained, since nothing reads it. Measured (``leaderboard/idle-mmd/README.md``,
     the ``dims`` probe, session 18): on ant-mixed it does not run away where C-learning does (0.64-1.61x the data
     marginal against up to 4.7x), but it stays close to flat there; on hopper-mixed it is level with C-learning
-    at 3000 updates (0.66 against 0.64x) and then stops improving (the full experiment: no case meets the
-    targets, against three of six), and with a fast target copy it drifts too. So it is not the default."""
+    at 3000 updates (0.66 against 0.64x) and then stops improving (the full experiment at batch 256: no case meets
+    the targets, against three of six for C-learning at 1024), and with a fast target copy it drifts too. So it is
+    not the default."""
     negatives: int = 64
     """Pairs of ``D`` in each row's softmax under ``evaluator_loss=td_infonce`` (the first of the batch's future
     pairs); one update evaluates E on ``3 x batch_size x negatives`` (condition, pair) rows."""
