@@ -273,8 +273,11 @@ class Idle(nn.Module):
     ) -> torch.Tensor:
         """``log(E / (1 - E))`` for a standardised pair given a raw state (and raw action), shape ``(batch,)``;
         ``target``: from E's target copy, when there is one."""
-        net = self.evaluator_target if target and self.evaluator_target is not None else self.evaluator
-        return net(self._clipped(torch.cat([self._condition(s, a), pair], -1))).squeeze(-1).float()
+        return self._evaluator(target)(self._clipped(torch.cat([self._condition(s, a), pair], -1))).squeeze(-1).float()
+
+    def _evaluator(self, target: bool) -> nn.Module:
+        """E, or with ``target`` its target copy when there is one."""
+        return self.evaluator_target if target and self.evaluator_target is not None else self.evaluator
 
     def _clipped(self, inputs: torch.Tensor) -> torch.Tensor:
         clip = self.config.input_clip
@@ -400,7 +403,7 @@ class Idle(nn.Module):
         """``(len(s), len(pairs))``: E's logit of every standardised pair given each raw state (and action). E's
         first layer is applied to the conditions and to the pairs apart and summed, so that the ``len(s) x
         len(pairs)`` rows meet only the hidden layers."""
-        net = self.evaluator_target if target and self.evaluator_target is not None else self.evaluator
+        net = self._evaluator(target)
         first, rest = net[0], net[1:]
         condition = self._clipped(self._condition(s, a))
         weight_condition, weight_pair = first.weight.split([condition.shape[1], pairs.shape[1]], 1)
