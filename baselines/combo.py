@@ -11,6 +11,7 @@ hands it: the true reward for COMBO, ``-cost`` for the IRL agents built on it
 from __future__ import annotations
 
 import copy
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -389,6 +390,15 @@ class ModelBasedAgent(TorchAgent):
     def modules(self) -> dict:
         """The actor."""
         return {"actor": self.actor}
+
+    def curve_policies(self) -> dict:
+        """The raw actor, scored at each curve point beside the running average the agent acts with when
+        ``learner.policy_average`` is on (training is the same either way, so one run's curve shows what the
+        average changes); nothing otherwise."""
+        learner = getattr(self, "learner", None)
+        if learner is None or learner.policy is learner.sac.actor:
+            return {}
+        return {"actor": functools.partial(self.act_with, learner.sac.actor)}
 
     def start_learner(self, data: OfflineData, logger: Logger, *, with_reward: bool) -> torch.Generator:
         """The run's generator, the dynamics ensemble (with a reward head if ``with_reward``; cached) with its

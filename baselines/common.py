@@ -71,13 +71,17 @@ class TorchAgent:
         """The run's one generator, on the agent's device, seeded with the agent's seed."""
         return torch.Generator(device=self.device).manual_seed(self.seed)
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions for a batch of observations."""
+        return self.act_with(self.policy(), obs)
+
+    @torch.no_grad()
+    def act_with(self, actor: nn.Module, obs: np.ndarray) -> np.ndarray:
+        """``actor``'s deterministic actions for a batch of observations."""
         if self.dims is None:
             raise RuntimeError("act() before fit() or load()")
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
-        return self.policy().deterministic(obs_t).cpu().numpy()
+        return actor.deterministic(obs_t).cpu().numpy()
 
     def save(self, path: Path) -> None:
         """Write the config, the data dimensions and every module's weights."""

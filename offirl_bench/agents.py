@@ -18,7 +18,8 @@ complete agent:
         @classmethod
         def load(cls, path, device="cpu"): ...
 
-IRL agents also define ``cost(obs, action) -> np.ndarray``. Names resolve
+IRL agents also define ``cost(obs, action) -> np.ndarray``; an agent may define ``curve_policies() -> {name:
+act}``, more policies each learning-curve point scores beside ``act``. Names resolve
 through the ``offirl_bench.agents`` entry points, then as ``module:Class`` or
 ``path/to/file.py:Class``.
 """

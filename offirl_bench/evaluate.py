@@ -111,6 +111,7 @@ def evaluate(
         "lengths": lengths.tolist(),
         "mean_return": float(returns.mean()),
         "std_return": float(returns.std()),
+        "mean_length": float(lengths.mean()),
     }
     if ref_min is not None and ref_max is not None:
         result["normalized_score"] = normalized_score(result["mean_return"], ref_min, ref_max)

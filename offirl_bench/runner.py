@@ -144,9 +144,12 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
     cost_fn = agent.cost if has_cost(agent) else None
 
     def evaluate_policy() -> dict:
-        with isolated_rng():
-            result = evaluate(agent.act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
-        return {k: v for k, v in result.items() if k in CURVE_KEYS}
+        point = {}
+        for prefix, act in curve_policies(agent).items():
+            with isolated_rng():
+                result = evaluate(act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
+            point.update({prefix + k: v for k, v in result.items() if k in CURVE_KEYS})
+        return point
 
     logger.watch(evaluate_policy, planned.eval_every)
     versions = package_versions()  # the code as it was imported, not as the tree is when training ends
@@ -243,8 +246,17 @@ def _alive(pid: int) -> bool:
     return True
 
 
-CURVE_KEYS = ("mean_return", "normalized_score", "mean_cost", "cost_saturation")
+CURVE_KEYS = ("mean_return", "normalized_score", "mean_length", "mean_cost", "cost_saturation")
 """What a learning-curve point keeps of an evaluation."""
+
+
+def curve_policies(agent) -> dict:
+    """The policies a curve point scores, by the prefix of their keys: ``act`` under no prefix, then each of the
+    agent's optional ``curve_policies()`` (``{name: act}``, e.g. the raw actor of an agent that acts with an
+    average of it) under ``<name>_``."""
+    extra = getattr(agent, "curve_policies", None)
+    named = extra() if callable(extra) else {}
+    return {"": agent.act, **{f"{name}_": act for name, act in named.items()}}
 
 
 def curve_interval(request: RunRequest, config) -> int:
@@ -256,9 +268,10 @@ def curve_interval(request: RunRequest, config) -> int:
 
 
 def learning_curve(run_dir: Path) -> list[dict]:
-    """The run's curve points, ``{updates, mean_return, normalized_score, ...}`` in update order."""
+    """The run's curve points, ``{updates, mean_return, normalized_score, ...}`` (every column the curve's rows
+    have) in update order."""
     return [
-        {"updates": row["step"], **{k: row[k] for k in CURVE_KEYS if k in row}}
+        {"updates": row["step"], **{k: v for k, v in row.items() if k != "step"}}
         for row in read_metrics(run_dir, "curve")
     ]
 

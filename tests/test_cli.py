@@ -8,6 +8,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from offirl_bench.cli import main
@@ -286,6 +287,22 @@ def test_learning_curves_leave_the_final_policy_as_it_was(tiny_suite, tmp_path):
     assert curve[-1]["normalized_score"] == finals["10"]["final"]["normalized_score"]
     assert finals["10"]["final"] == finals["0"]["final"]
     assert finals["0"]["curve"] == [] and finals["0"]["best"] is None
+
+
+def test_an_averaged_policy_s_curve_scores_the_raw_actor_beside_it(tiny_suite, tmp_path):
+    args = ["eval", "--agent", "oril", "--task", "hopper-mixed", "--budget", "smoke", "--eval-every", "10"]
+    assert run_cli(*args, "--out", tmp_path, "--set", "learner.policy_average=0.9") == 0
+    record = json.loads(
+        (tmp_path / "hopper-mixed" / "oril@smoke+learner.policy_average=0.9" / "seed-0.json").read_text()
+    )
+    curve = record["curve"]
+    assert {"mean_length", "actor_mean_return", "actor_normalized_score", "actor_cost_saturation"} <= set(curve[0])
+    assert any(p["actor_mean_return"] != p["mean_return"] for p in curve)
+    assert run_cli(*args, "--out", tmp_path) == 0  # the same training stream, acting with the raw actor
+    plain = json.loads((tmp_path / "hopper-mixed" / "oril@smoke" / "seed-0.json").read_text())["curve"]
+    assert [p["actor_mean_return"] for p in curve] == [p["mean_return"] for p in plain]
+    assert curve[-1]["mean_return"] == record["final"]["mean_return"]
+    assert curve[-1]["mean_length"] == np.mean(record["final"]["lengths"])
 
 
 def test_one_set_takes_several_pairs(tiny_suite, tmp_path):
