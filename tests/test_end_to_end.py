@@ -1,5 +1,6 @@
 """Slow end-to-end runs on the real environment: behaviour policy, datasets, agents, leaderboard."""
 
+import csv
 import json
 
 import minari
@@ -45,6 +46,13 @@ def test_train_pick_build_evaluate(empty_store, capsys):
     assert {"offirl/hopper/expert-v0", "offirl/hopper/medium-v0", "offirl/hopper/random-v0"} <= set(
         minari.list_local_datasets()
     )
+    experiment = ["idle-mmd", "--task", "hopper-mixed", "--discount", "0.9", "--generator-loss", "weighted_mle"]
+    small = ["--updates", "2", "--eval-every", "1", "--starts", "4", "--set", "sample_by=resampling"]
+    assert main([*experiment, *small, "--out", str(empty_store / "idle-mmd")]) == 0
+    with (empty_store / "idle-mmd" / "hopper-mixed.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 * 3 and {row["sample_by"] for row in rows} == {"resampling"}
+    assert (empty_store / "idle-mmd" / "hopper-mixed.png").exists()
     for agent in ("bc", "combo", "oril", "tgr", "cameron"):
         assert (
             main(

@@ -8,7 +8,9 @@ environment, and the pair at a time drawn from a geometric distribution of
 parameter ``1 - g`` (``t >= 1``) is kept; an episode that ends before that time
 gives its last pair. The reference level is the MMD between two independent
 real sample sets from the same start states. Features are standardised by the
-data's standard deviations before the RBF kernel ``exp(-||x - y||^2 / d)``.
+data's standard deviations before the RBF kernel ``exp(-||x - y||^2 / d)``. The ``mmd`` column is that of
+:meth:`Idle.generate`'s pairs: G's by default, E's resampling (from a fresh pool each draw) under
+``--set sample_by=resampling``; the ``sample_by`` column says which.
 
 Three baselines make the generator's MMD readable (all measured against the same truth):
 
@@ -59,6 +61,7 @@ CSV_FIELDS = [
     "policy_return",
     "discount",
     "generator_loss",
+    "sample_by",
     "updates",
     "mmd",
     "reference_mmd",
@@ -216,7 +219,8 @@ def run_experiment(
                 for point in run.train({d: truths[d].pairs for d in served}, updates, eval_every, desc):
                     discount = point.pop("discount")
                     setting = {"policy": policy["name"], "policy_return": policy["return"], "discount": discount}
-                    rows.append({**setting, "generator_loss": loss, **point, **truth_columns(truths[discount])})
+                    learner = {"generator_loss": loss, "sample_by": config.sample_by}
+                    rows.append({**setting, **learner, **point, **truth_columns(truths[discount])})
     rows.sort(key=lambda r: (policies_order[r["policy"]], r["discount"], r["generator_loss"], r["updates"]))
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"{task_id}.csv"
@@ -312,8 +316,8 @@ def plot(rows: list[dict], path: Path, task_id: str) -> None:
         ax, first = axes[i][j], None
         for k, loss in enumerate(losses):
             series = [r for r in rows if (r["discount"], r["policy"], r["generator_loss"]) == (discount, name, loss)]
-            steps = [r["updates"] for r in series]
-            ax.plot(steps, [r["mmd"] for r in series], color=f"C{k}", label=f"G ({loss})")
+            steps, first_row = [r["updates"] for r in series], series[0]
+            ax.plot(steps, [r["mmd"] for r in series], color=f"C{k}", label=f"{samples_label(first_row)} ({loss})")
             ax.plot(steps, [r["resampled_mmd"] for r in series], color=f"C{k}", ls=":", label=f"E-resampled ({loss})")
             first = series[0]
         ax.axhline(first["marginal_mmd"], color="0.4", ls="-.", lw=1, label="data marginal")
@@ -325,17 +329,23 @@ def plot(rows: list[dict], path: Path, task_id: str) -> None:
         ax.set_ylabel("MMD² to real future pairs")
         ax.set_ylim(bottom=min(0.0, first["reference_mmd"]) - 0.005)
     axes[0][0].legend(fontsize=7)
-    fig.suptitle(f"Idle on {task_id}: generated (solid) and E-resampled (dotted) pairs against the baselines")
+    fig.suptitle(f"Idle on {task_id}: Idle's samples (solid) and E-resampled (dotted) pairs against the baselines")
     fig.tight_layout()
     save_figure_atomically(fig, path)
     plt.close(fig)
+
+
+def samples_label(row: dict) -> str:
+    """What drew a row's ``mmd`` pairs (``Idle.generate``): G, or E's resampling under ``sample_by=resampling``;
+    a CSV written before the ``sample_by`` column does not say."""
+    return {"generator": "G", "resampling": "Idle by E-resampling"}.get(row.get("sample_by"), "Idle's samples")
 
 
 def read_rows(path: Path) -> list[dict]:
     """The rows of a CSV that :func:`run_experiment` wrote, numbers as numbers (to draw its figure again)."""
     with path.open() as f:
         rows = list(csv.DictReader(f))
-    text = {"policy", "generator_loss"}
+    text = {"policy", "generator_loss", "sample_by"}
     return [{k: (v if k in text else float(v)) for k, v in row.items()} for row in rows]
 
 
