@@ -29,6 +29,9 @@ from offirl_bench.tasks import env_family
 
 TRUE_REWARD_MARK = "†"
 BOOTSTRAP_REPS = 2000
+EARLY_FALL_STEPS = 50
+"""An evaluation episode that ends within this many steps has fallen early (issue 12's target: no seed's policy
+does so on most episodes)."""
 
 
 def group_runs(records: list[dict]) -> dict[str, dict[str, list[dict]]]:
@@ -179,6 +182,33 @@ def quality_table(rows: dict, tasks: list[str]) -> list[str]:
     return lines if len(lines) > 2 else []
 
 
+def early_falls_table(rows: dict, tasks: list[str]) -> list[str]:
+    """Markdown: per row and task, the share of final evaluation episodes that end within
+    :data:`EARLY_FALL_STEPS` steps (mean over seeds), and how many seeds end that way on most of them."""
+    falls = {
+        (label, task): [_early_share(r["final"]) for r in runs_by_task.get(task, []) if r["final"].get("lengths")]
+        for label, runs_by_task in rows.items()
+        for task in tasks
+    }
+    shown = [t for t in tasks if any(shares for (_, task), shares in falls.items() if task == t)]
+    if not shown:
+        return []
+    lines = ["| agent | " + " | ".join(shown) + " |", "|---|" + "---|" * len(shown)]
+    for label, runs_by_task in rows.items():
+        cells = []
+        for task in shown:
+            shares = falls[label, task]
+            most = sum(share > 0.5 for share in shares)
+            seeds = f"{most} of {len(shares)} seed{'s' if len(shares) > 1 else ''}"
+            cells.append(f"{np.mean(shares):.2f} ({seeds})" if shares else "–")
+        lines.append(f"| {row_name(label, runs_by_task)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _early_share(final: dict) -> float:
+    return float(np.mean(np.asarray(final["lengths"]) < EARLY_FALL_STEPS))
+
+
 def _mean_or_dash(values: list) -> str:
     values = [v for v in values if v is not None]
     return f"{np.mean(values):.3f}" if values else "–"
@@ -251,6 +281,17 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
             "on held-out transitions (computed by the suite; agents never see these rewards).",
             "",
             *quality,
+            "",
+        ]
+    falls = early_falls_table(rows, sorted({r["task"] for r in records}))
+    if falls:
+        lines += [
+            "## Early falls",
+            "",
+            f"The share of each row's final evaluation episodes that end within {EARLY_FALL_STEPS} steps (mean over "
+            "seeds), and the seeds whose policy ends that way on most of them.",
+            "",
+            *falls,
             "",
         ]
     lines += _ablation_section(rows, figures)

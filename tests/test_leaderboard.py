@@ -119,6 +119,20 @@ def test_curves_get_a_figure_per_task_and_the_best_of_run_table(tmp_path):
     assert (tmp_path / "board" / "figures" / "curve-hopper-medium.png").stat().st_size > 1000
 
 
+def test_early_falls_count_the_seeds_whose_final_episodes_mostly_end_within_50_steps(tmp_path):
+    results = tmp_path / "results"
+    for seed, lengths in enumerate(([20, 30, 1000], [1000, 1000, 49], [1000, 1000, 1000])):
+        write_run(results, "oril", "hopper-mixed", seed, 10.0)
+        path = record_path(results, "hopper-mixed", "oril", seed)
+        record = json.loads(path.read_text())
+        record["final"]["lengths"] = lengths
+        write_record(path, record)
+    write_run(results, "bc", "hopper-mixed", 0, 70.0)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    falls = text[text.index("## Early falls") :]
+    assert "| oril | 0.33 (1 of 3 seeds) |" in falls and "| bc | – |" in falls
+
+
 def test_the_leaderboard_checks_every_record_and_says_what_it_skipped(tmp_path):
     results = tmp_path / "results"
     write_run(results, "bc", "hopper-mixed", 0, 80.0)
