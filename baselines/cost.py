@@ -87,10 +87,16 @@ class LearnedCostConfig(ComboConfig):
     ``-c`` gave 7.9; its critic reads the reward (Q 25-30% below the realised value), where under ``-c`` the
     conservative term's lift is most of Q. Seeds 1 and 2 of ``gail`` decide between them."""
 
+    cost_gradient_penalty: float = 0.0
+    """Weight of a zero-centred gradient penalty on the cost's logit, ``mean ||grad_x z(x^)||^2`` at points ``x^``
+    on the lines between the batch's expert and other pairs (Thanh-Tung et al. 2019; DAC uses WGAN-GP's form,
+    centred at 1). It keeps the classifier smooth, so the cost does not jump to 0 or 1 a short way off the expert's
+    pairs; 0: none (the paper, ORIL, TGR)."""
+
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(("cost_hidden", "cost_layers", "cost_batch_size"), AT_LEAST_ONE),
         "cost_lr": POSITIVE,
-        "absorbing_cost": NON_NEGATIVE,
+        **dict.fromkeys(("absorbing_cost", "cost_gradient_penalty"), NON_NEGATIVE),
     }
 
 
@@ -115,14 +121,26 @@ class LearnedCost:
         net = CostNetwork(dims["obs_dim"], dims["act_dim"], config.cost_hidden, config.cost_layers)
         self.net = init_parameters(net.to(generator.device), generator)
         self.optimiser = fused_adam(self.net.parameters(), config.cost_lr)
-        self.config, self.device = config, generator.device
+        self.config, self.device, self.generator = config, generator.device, generator
 
     def update(self, loss: CostLoss, expert: dict, other: dict) -> torch.Tensor:
-        """One optimiser step on ``loss(net, expert, other)`` (forward passes at the learner's precision)."""
+        """One optimiser step on ``loss(net, expert, other)``, plus the gradient penalty when it has a weight
+        (forward passes at the learner's precision); returns the classifier's loss alone."""
         with autocast(self.device, self.config.learner.precision):
             value = loss(self.net, expert, other)
-        descend(self.optimiser, value)
+            total = value
+            if self.config.cost_gradient_penalty > 0:
+                total = value + self.config.cost_gradient_penalty * self.gradient_penalty(expert, other)
+        descend(self.optimiser, total)
         return value.detach()
+
+    def gradient_penalty(self, expert: dict, other: dict) -> torch.Tensor:
+        """``mean ||grad_x z(x^)||^2`` over ``x^ = e x_expert + (1 - e) x_other``, ``e ~ U(0, 1)`` per row."""
+        n = min(len(expert["obs"]), len(other["obs"]))
+        share = torch.rand(n, 1, generator=self.generator, device=self.device)
+        points = [(share * expert[k][:n] + (1 - share) * other[k][:n]).requires_grad_() for k in ("obs", "action")]
+        (grads_obs, grads_action) = torch.autograd.grad(self.net.logits(*points).sum(), points, create_graph=True)
+        return (grads_obs.square().sum(-1) + grads_action.square().sum(-1)).mean()
 
     def train(
         self, loss: CostLoss, data: OfflineData, generator: torch.Generator, logger: Logger, updates: int, name: str

@@ -16,9 +16,9 @@ AGENTS = sorted(registered_agents())
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "linear_agent.py"
 
 
-def fit_smoke(name, data, run_dir, seed=0):
+def fit_smoke(name, data, run_dir, seed=0, overrides=()):
     cls = resolve_agent(name)
-    agent = cls(make_config(cls.Config, "smoke"), seed=seed, device="cpu")
+    agent = cls(make_config(cls.Config, "smoke", list(overrides)), seed=seed, device="cpu")
     logger = Logger(run_dir, quiet=True)
     agent.fit(data, logger=logger)
     logger.close()
@@ -103,6 +103,42 @@ def test_learned_cost_reward_charges_terminations_the_absorbing_cost(mixed_data,
     plain = -agent.learned_cost.net(obs, action).detach()
     gamma = agent.config.learner.gamma
     assert torch.allclose(reward, plain - done * gamma / (1 - gamma) * agent.config.absorbing_cost)
+
+
+def test_the_cost_gradient_penalty_of_a_linear_logit_is_its_squared_weight_norm(mixed_data):
+    import torch
+
+    from baselines.common import data_dims
+    from baselines.cost import LearnedCost
+
+    cls = resolve_agent("oril")
+    config = make_config(cls.Config, "smoke", ["cost_gradient_penalty=10"])
+    cost = LearnedCost(data_dims(mixed_data[False]), config, torch.Generator().manual_seed(0))
+    w_obs, w_action = torch.randn(mixed_data[False].obs_dim), torch.randn(mixed_data[False].act_dim)
+    cost.net = type("Linear", (), {"logits": lambda self, obs, action: obs @ w_obs + action @ w_action + 3.0})()
+    batch = {k: torch.as_tensor(getattr(mixed_data[False].exploratory, k)[:16]) for k in ("obs", "action")}
+    expert = {k: torch.as_tensor(getattr(mixed_data[False].expert, k)[:16]) for k in ("obs", "action")}
+    penalty = cost.gradient_penalty(expert, batch)
+    assert penalty.item() == pytest.approx((w_obs.square().sum() + w_action.square().sum()).item(), rel=1e-5)
+
+
+def test_the_gradient_penalty_flattens_the_cost(mixed_data, tmp_path):
+    import torch
+
+    obs = torch.as_tensor(mixed_data[False].exploratory.obs[:64])
+    action = torch.as_tensor(mixed_data[False].exploratory.action[:64])
+    slopes = {}
+    for weight in (0.0, 10.0):
+        agent = fit_smoke(
+            "oril",
+            mixed_data[False],
+            tmp_path / str(weight),
+            overrides=[f"cost_gradient_penalty={weight}", "cost_updates=1000", "cost_lr=1e-3"],
+        )
+        points = [obs.clone().requires_grad_(), action.clone().requires_grad_()]
+        grads = torch.autograd.grad(agent.learned_cost.net.logits(*points).sum(), points)
+        slopes[weight] = sum(g.square().sum(-1) for g in grads).mean().item()
+    assert slopes[10.0] < slopes[0.0] / 2
 
 
 @pytest.mark.parametrize("non_negative", [True, False])

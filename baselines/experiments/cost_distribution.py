@@ -17,6 +17,7 @@ from baselines.cost import LearnedCost
 from offirl_bench.agents import resolve_agent
 from offirl_bench.config import make_config
 from offirl_bench.data import load_offline_data, read_transitions
+from offirl_bench.evaluate import SATURATED_COST
 from offirl_bench.logger import Logger
 from offirl_bench.reward_quality import reward_quality
 from offirl_bench.tasks import get_task
@@ -35,8 +36,10 @@ def main(agent_name: str, task_id: str, overrides: list[str]) -> None:
     for dataset_id in task.datasets:
         rows = read_transitions(dataset_id)
         idx = np.random.default_rng(0).choice(len(rows.obs), 5000)
-        quantiles = np.quantile(agent.cost(rows.obs[idx], rows.action[idx]), [0, 0.1, 0.5, 0.9, 1])
-        print(f"{dataset_id}: cost quantiles 0/10/50/90/100% {np.round(quantiles, 3)}")
+        cost = agent.cost(rows.obs[idx], rows.action[idx])
+        quantiles = np.quantile(cost, [0, 0.1, 0.5, 0.9, 1])
+        saturated = np.mean(cost > SATURATED_COST)
+        print(f"{dataset_id}: cost quantiles 0/10/50/90/100% {np.round(quantiles, 3)}, saturated {saturated:.3f}")
     print(reward_quality(agent.cost, task))
 
 
