@@ -40,6 +40,10 @@ def main(agent_name: str, task_id: str, overrides: list[str]) -> None:
         quantiles = np.quantile(cost, [0, 0.1, 0.5, 0.9, 1])
         saturated = np.mean(cost > SATURATED_COST)
         print(f"{dataset_id}: cost quantiles 0/10/50/90/100% {np.round(quantiles, 3)}, saturated {saturated:.3f}")
+        with torch.no_grad():
+            logits = agent.learned_cost.net.logits(torch.as_tensor(rows.obs[idx]), torch.as_tensor(rows.action[idx]))
+        logit_quantiles = np.round(np.quantile(logits.numpy(), [0, 0.1, 0.5, 0.9, 1]), 1)
+        print(f"{' ' * len(dataset_id)}  logit quantiles {logit_quantiles}")
     print(reward_quality(agent.cost, task))
 
 
