@@ -1,7 +1,10 @@
 """Compare a finished run's critic with what its policy really earns, on the task's own evaluation episodes.
 Usage: python -m baselines.experiments.critic_on_policy RUN_DIR [--episodes N] [--every K]
+       python -m baselines.experiments.critic_on_policy CHECKPOINT --agent NAME --task TASK [--set K=V ...]
 
-``RUN_DIR`` is a run's folder (``<out>/<task>/<label>/seed-<n>``) holding ``agent.pt`` and ``checkpoint.pt``.
+``RUN_DIR`` is a finished run's folder (``<out>/<task>/<label>/seed-<n>``) holding ``agent.pt`` and
+``checkpoint.pt``. A ``checkpoint.pt`` of a run still going (or a copy of one) is read with the agent, task and
+fields it runs with (the standard budget plus ``--set``), so a policy can be probed at a curve point where it falls.
 Each episode is played with the deterministic policy in the real environment. At every step it prints the
 critics' value ``min(Q1, Q2)(s_t, a_t)`` next to the discounted return the learner's own reward gives from
 ``t`` on. For a learned-cost agent that reward is its ``reward_form`` of the cost, with the absorbing state's
@@ -18,17 +21,20 @@ import numpy as np
 import torch
 
 from baselines.combo import sac_config
-from baselines.cost import absorbing_reward, reward_from_logits
+from baselines.common import data_dims
+from baselines.cost import LearnedCost, absorbing_reward, reward_from_logits
 from offirl_bench.agents import resolve_agent
+from offirl_bench.config import make_config
+from offirl_bench.data import load_offline_data
 from offirl_bench.envs import make_env
 from offirl_bench.nn import EnsembleMLP
 from offirl_bench.sac import SAC
 from offirl_bench.tasks import get_task
 
 
-def load_critic(run_dir: Path, agent) -> EnsembleMLP:
-    """The learner's two critics from the run's checkpoint."""
-    sac = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)["agent"]["learner"]["sac"]
+def load_critic(checkpoint: Path, agent) -> EnsembleMLP:
+    """The learner's two critics from a run's checkpoint."""
+    sac = torch.load(checkpoint, map_location="cpu", weights_only=True)["agent"]["learner"]["sac"]
     critic = SAC(agent.dims["obs_dim"], agent.dims["act_dim"], sac_config(agent.config.learner)).critic
     critic.load_state_dict({k.removeprefix("critic."): v for k, v in sac.items() if k.startswith("critic.")})
     return critic
@@ -70,13 +76,33 @@ def realised_values(episode: dict, agent) -> np.ndarray:
     return values
 
 
-def main(run_dir: Path, episodes: int, every: int) -> None:
+def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: list[str]):
+    """The acting policy (and learned cost) of a model-based agent's checkpoint, at the standard budget plus
+    ``overrides``; prints the update count it was saved at."""
+    cls = resolve_agent(agent_name)
+    agent = cls(make_config(cls.Config, "standard", overrides), seed=0, device="cpu")
+    agent.dims, generator = data_dims(load_offline_data(task)), agent.make_generator()
+    agent.build(agent.dims, generator)
+    state = torch.load(checkpoint, map_location="cpu", weights_only=True)["agent"]
+    agent.actor.load_state_dict(state["learner"]["policy"])
+    if "cost" in state:
+        agent.learned_cost = LearnedCost(agent.dims, agent.config, generator)
+        agent.learned_cost.load_state_dict(state["cost"])
+    print(f"{checkpoint}: saved at {state['learner']['updates']} learner updates")
+    return agent
+
+
+def main(path: Path, episodes: int, every: int, agent_name: str | None, task_id: str | None, overrides) -> None:
     """Print Q against the realised value along ``episodes`` of the task's protocol."""
     torch.set_num_threads(1)
-    record = json.loads(run_dir.with_suffix(".json").read_text())
-    agent = resolve_agent(record["agent"]).load(run_dir / "agent.pt")
-    critic = load_critic(run_dir, agent)
-    task = get_task(record["task"])
+    if agent_name is None:
+        record = json.loads(path.with_suffix(".json").read_text())
+        task = get_task(record["task"])
+        agent, checkpoint = resolve_agent(record["agent"]).load(path / "agent.pt"), path / "checkpoint.pt"
+    else:
+        task, checkpoint = get_task(task_id), path
+        agent = agent_from_checkpoint(checkpoint, agent_name, task, overrides)
+    critic = load_critic(checkpoint, agent)
     env = make_env(task.env_id, **task.env_kwargs)
     for seed in task.protocol.seeds()[:episodes]:
         episode = play(agent, critic, env, seed)
@@ -90,8 +116,13 @@ def main(run_dir: Path, episodes: int, every: int) -> None:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("path", type=Path, help="a finished run's folder, or a checkpoint with --agent and --task")
+    parser.add_argument("--agent", help="the agent of a checkpoint")
+    parser.add_argument("--task", help="the task of a checkpoint")
+    parser.add_argument("--set", nargs="+", default=[], dest="overrides", help="fields the checkpoint's run set")
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--every", type=int, default=10, help="print every K-th step (and the last)")
     args = parser.parse_args()
-    main(args.run_dir, args.episodes, args.every)
+    if (args.agent is None) != (args.task is None):
+        parser.error("a checkpoint needs both --agent and --task")
+    main(args.path, args.episodes, args.every, args.agent, args.task, args.overrides)
