@@ -87,6 +87,11 @@ class LearnedCostConfig(ComboConfig):
     ``-c`` gave 7.9; its critic reads the reward (Q 25-30% below the realised value), where under ``-c`` the
     conservative term's lift is most of Q. Seeds 1 and 2 of ``gail`` decide between them."""
 
+    reward_scale: float = 1.0
+    """A factor on the learner's reward (the absorbing state's included). The critic's conservative term lifts Q on
+    data rows by about ``learner.beta`` per step whatever the reward's scale, and layer-normalised critics cannot
+    exceed a bound set by their output weights, so the reward's scale decides whether the critic reads it; 1: the
+    form's own scale (the paper)."""
     cost_gradient_penalty: float = 0.0
     """Weight of a zero-centred gradient penalty on the cost's logit, ``mean ||grad_x z(x^)||^2`` at points ``x^``
     on the lines between the batch's expert and other pairs (Thanh-Tung et al. 2019; DAC uses WGAN-GP's form,
@@ -95,7 +100,7 @@ class LearnedCostConfig(ComboConfig):
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(("cost_hidden", "cost_layers", "cost_batch_size"), AT_LEAST_ONE),
-        "cost_lr": POSITIVE,
+        **dict.fromkeys(("cost_lr", "reward_scale"), POSITIVE),
         **dict.fromkeys(("absorbing_cost", "cost_gradient_penalty"), NON_NEGATIVE),
     }
 
@@ -159,12 +164,20 @@ class LearnedCost:
         bar.close()
 
     def reward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The cost's reward (``reward_form``), computed when the batch is drawn, plus the absorbing state's
+        """The cost's reward (:meth:`step_reward`), computed when the batch is drawn, plus the absorbing state's
         discounted reward on terminations."""
-        gamma, form = self.config.learner.gamma, self.config.reward_form
+        gamma = self.config.learner.gamma
         with torch.no_grad():
-            absorbing = batch["done"] * gamma / (1 - gamma) * absorbing_reward(self.config.absorbing_cost, form)
-            return reward_from_logits(self.net.logits(batch["obs"], batch["action"]), form) + absorbing
+            absorbing = batch["done"] * gamma / (1 - gamma) * self.absorbing_step_reward()
+            return self.step_reward(batch["obs"], batch["action"]) + absorbing
+
+    def step_reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The learner's reward for a visited pair: ``reward_scale`` times its ``reward_form`` of the cost."""
+        return self.config.reward_scale * reward_from_logits(self.net.logits(obs, action), self.config.reward_form)
+
+    def absorbing_step_reward(self) -> float:
+        """The learner's reward per step of the absorbing state after a termination (scaled alike)."""
+        return self.config.reward_scale * absorbing_reward(self.config.absorbing_cost, self.config.reward_form)
 
     def state_dict(self) -> dict:
         """The network's weights and the optimiser's state."""

@@ -181,6 +181,20 @@ def test_reward_forms_are_the_named_functions_of_the_cost(form, mixed_data, tmp_
     assert absorbing_reward(1.0, form) <= reward.min().item()
 
 
+def test_reward_scale_multiplies_every_step_s_reward_and_the_absorbing_state_s(mixed_data, tmp_path):
+    import torch
+
+    agent = fit_smoke("oril", mixed_data[False], tmp_path)
+    batch = {
+        "obs": torch.as_tensor(mixed_data[False].exploratory.obs[:4]),
+        "action": torch.as_tensor(mixed_data[False].exploratory.action[:4]),
+        "done": torch.tensor([0.0, 1.0, 0.0, 1.0]),
+    }
+    plain = agent.learned_cost.reward(batch)
+    agent.config.reward_scale = 0.1
+    assert torch.allclose(agent.learned_cost.reward(batch), 0.1 * plain)
+
+
 @pytest.mark.parametrize("name", ["combo", "cameron"])
 def test_bfloat16_learner_trains_and_acts_in_float32(name, mixed_data, tmp_path):
     cls = resolve_agent(name)

@@ -22,7 +22,7 @@ import torch
 
 from baselines.combo import sac_config
 from baselines.common import data_dims
-from baselines.cost import LearnedCost, absorbing_reward, reward_from_logits
+from baselines.cost import LearnedCost
 from offirl_bench.agents import resolve_agent
 from offirl_bench.config import make_config
 from offirl_bench.data import load_offline_data
@@ -60,7 +60,7 @@ def learner_reward(agent, s: torch.Tensor, a: torch.Tensor, env_reward: float) -
     """The reward the learner trains on for one step."""
     if not hasattr(agent, "learned_cost"):
         return float(env_reward)
-    return reward_from_logits(agent.learned_cost.net.logits(s, a), agent.config.reward_form).item()
+    return agent.learned_cost.step_reward(s, a).item()
 
 
 def realised_values(episode: dict, agent) -> np.ndarray:
@@ -68,7 +68,7 @@ def realised_values(episode: dict, agent) -> np.ndarray:
     gamma = agent.config.learner.gamma
     tail = 0.0
     if episode["terminated"] and hasattr(agent, "learned_cost"):
-        tail = absorbing_reward(agent.config.absorbing_cost, agent.config.reward_form) / (1 - gamma)
+        tail = agent.learned_cost.absorbing_step_reward() / (1 - gamma)
     values, value = np.zeros(len(episode["q"])), tail
     for t in reversed(range(len(values))):
         value = episode["reward"][t] + gamma * value
