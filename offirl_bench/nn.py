@@ -149,6 +149,37 @@ class EnsembleMLP(nn.Module):
             x = self.activation(x)
         return self.out(x)
 
+    @torch.no_grad()
+    def output_range(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The least and greatest output any input can give, ``(members, out_features)`` each, for a
+        layer-normalised ReLU network (whose last hidden layer outputs a rectified vector of mean 0 and norm
+        ``sqrt(hidden)`` before the ReLU). A critic held at its bound cannot order the states it is held on."""
+        if not self.layer_norm or not isinstance(self.activation, nn.ReLU):
+            raise ValueError("only a layer-normalised ReLU network has a bounded output")
+        weight, bias = self.out.weight.double().cpu(), self.out.bias.squeeze(1).double().cpu()
+        columns = [[weight[m, :, o] for o in range(weight.shape[2])] for m in range(weight.shape[0])]
+        high = torch.tensor([[greatest_rectified_product(w) for w in row] for row in columns])
+        low = torch.tensor([[-greatest_rectified_product(-w) for w in row] for row in columns])
+        return (bias + low).to(self.out.bias), (bias + high).to(self.out.bias)
+
+
+def greatest_rectified_product(w: torch.Tensor) -> float:
+    """``max w . relu(x)`` over the vectors ``x`` of mean 0 and norm ``sqrt(d)`` (a layer norm's output).
+
+    Where ``x`` is positive on a set ``P`` of ``k`` units, the other ``m = d - k`` share one value ``-beta``, and
+    Cauchy-Schwarz gives ``sqrt(m S^2 / k + d ||w_P - mean(w_P)||^2)`` (``S`` the sum of ``w_P``), reached at
+    ``x_P`` proportional to ``m S / (k d) + w_P - mean(w_P)``: a maximum only where that is positive. The best
+    ``P`` holds the ``k`` largest weights, so only those ``d - 1`` sets are tried. Where no weight is positive,
+    ``0`` bounds it from above."""
+    d = w.numel()
+    ordered, best = w.sort(descending=True).values, 0.0
+    for k in range(1, d):
+        top, m = ordered[:k], d - k
+        total, spread = top.sum(), top - top.mean()
+        if m * total / (k * d) + spread.min() >= 0:
+            best = max(best, torch.sqrt(m * total**2 / k + d * spread.square().sum()).item())
+    return best
+
 
 def mlp(
     in_features: int, out_features: int, hidden: int, layers: int, activation: type[nn.Module] = nn.ReLU

@@ -342,20 +342,48 @@ def test_the_averaged_policy_trails_the_actor_and_is_what_the_agent_acts_with(mi
 
 def test_layer_norm_critics_stay_bounded_far_off_the_data():
     """Without it a ReLU critic grows linearly with its input's scale; with it every hidden layer is normalised,
-    so ``|Q| <= sum |w_out| * sqrt(hidden) + |b_out|`` wherever the input lies."""
+    so each critic stays within its ``output_range`` wherever the input lies."""
     import torch
 
     from offirl_bench.sac import SAC, SACConfig
 
-    far = 1000.0 * torch.randn(64, 14, generator=torch.Generator().manual_seed(0))
+    far = 1000.0 * torch.randn(4096, 14, generator=torch.Generator().manual_seed(0))
     values = {}
     for layer_norm in (False, True):
         sac = SAC(11, 3, SACConfig(hidden=16, layers=2, critic_layer_norm=layer_norm))
         sac.reset_parameters(torch.Generator().manual_seed(0))
-        values[layer_norm] = sac.q_values(far[:, :11], far[:, 11:]).abs().max().item()
-        out = sac.critic.out
-        bound = (out.weight.abs().sum(1).max() * 16**0.5 + out.bias.abs().max()).item()
-    assert values[True] <= bound < values[False]
+        values[layer_norm] = sac.critic(far).detach()
+    low, high = sac.critic.output_range()
+    assert (values[True] >= low[:, None]).all() and (values[True] <= high[:, None]).all()
+    assert values[False].abs().max() > high.abs().max()
+    with pytest.raises(ValueError, match="bounded"):
+        SAC(11, 3, SACConfig(hidden=16, layers=2)).critic.output_range()
+
+
+def test_a_critic_output_range_is_what_gradient_ascent_on_the_last_hidden_layer_reaches():
+    """The range is exact: ascending (and descending) the output over the last hidden layer's normalised vectors
+    from many starts reaches its ends and never passes them."""
+    import torch
+
+    from offirl_bench.nn import EnsembleMLP
+
+    generator = torch.Generator().manual_seed(0)
+    net = EnsembleMLP(2, 3, 1, 8, 1, layer_norm=True)
+    with torch.no_grad():
+        net.out.weight.copy_(torch.randn(2, 8, 1, generator=generator) * torch.tensor([1.0, 3.0]).view(2, 1, 1))
+    low, high = net.output_range()
+    x = torch.randn(2, 2048, 8, generator=generator, requires_grad=True)
+    optimiser = torch.optim.Adam([x], lr=0.05)
+    for sign, end in ((1.0, high), (-1.0, low)):
+        for _ in range(400):
+            hidden = torch.relu(torch.nn.functional.layer_norm(x, (8,), eps=0.0))
+            outputs = torch.baddbmm(net.out.bias, hidden, net.out.weight).squeeze(-1)
+            optimiser.zero_grad()
+            (-sign * outputs).sum().backward()
+            optimiser.step()
+        reached = (sign * outputs).max(1).values.detach()
+        assert torch.allclose(sign * end.squeeze(1), reached, atol=1e-3)
+        assert (sign * outputs <= sign * end + 1e-5).all()
 
 
 def test_cameron_with_a_composed_idle_trains_one_learner_for_both_discounts(mixed_data, tmp_path):

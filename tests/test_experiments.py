@@ -5,17 +5,18 @@ import pytest
 
 from baselines.cost import absorbing_reward
 from baselines.experiments.critic_on_policy import load_critic, play, realised_values
+from baselines.experiments.critic_on_policy import main as probe
 from baselines.oril import ORIL
 from offirl_bench.cli import main
 from offirl_bench.envs import make_env
 
 
-def test_critic_probe_reads_the_runs_critics_and_its_values_obey_the_bellman_sum(tiny_suite, tmp_path):
+def test_critic_probe_reads_the_runs_critics_and_its_values_obey_the_bellman_sum(tiny_suite, tmp_path, capsys):
     args = ("eval", "--agent", "oril", "--task", "hopper-mixed", "--budget", "smoke", "--out", str(tmp_path))
-    assert main(list(args)) == 0
-    run_dir = tmp_path / "hopper-mixed" / "oril@smoke" / "seed-0"
+    assert main([*args, "--set", "learner.critic_layer_norm=true"]) == 0
+    (run_dir,) = (tmp_path / "hopper-mixed").glob("oril@smoke*/seed-0")
     agent = ORIL.load(run_dir / "agent.pt")
-    critic = load_critic(run_dir, agent)  # strict: a missing or extra weight would raise
+    critic = load_critic(run_dir / "checkpoint.pt", agent)  # strict: a missing or extra weight would raise
     episode = play(agent, critic, make_env("Hopper-v5"), seed=1_000_000)
     values = realised_values(episode, agent)
     gamma, reward = agent.config.learner.gamma, episode["reward"]
@@ -25,6 +26,11 @@ def test_critic_probe_reads_the_runs_critics_and_its_values_obey_the_bellman_sum
     tail = absorbing_reward(agent.config.absorbing_cost, agent.config.reward_form) / (1 - gamma)
     expected_last = reward[-1] + gamma * (tail if episode["terminated"] else 0.0)
     assert values[-1] == pytest.approx(expected_last)
+    probe(run_dir, episodes=1, every=10, agent_name=None, task_id=None, overrides=[])
+    printed = capsys.readouterr().out
+    ceiling = critic.output_range()[1].min().item()
+    assert f"min(Q1, Q2) is at most {ceiling:.1f}" in printed and "episode seed 1000000" in printed
+    assert all(q <= ceiling + 1e-4 for q in episode["q"])
 
 
 def test_the_bench_times_its_cases_in_turn_every_round():

@@ -10,7 +10,7 @@ critics' value ``min(Q1, Q2)(s_t, a_t)`` next to the discounted return the learn
 ``t`` on. For a learned-cost agent that reward is its ``reward_form`` of the cost, with the absorbing state's
 reward after a termination; for a true-reward agent it is the environment's reward. A truncated episode's
 remainder counts 0 (not the critic's value, which is what is being checked). The diagnostic behind the Q finding in
-leaderboard/diagnostics/README.md.
+leaderboard/diagnostics/README.md. Layer-normalised critics first print the range their output can reach.
 """
 
 import argparse
@@ -76,6 +76,14 @@ def realised_values(episode: dict, agent) -> np.ndarray:
     return values
 
 
+def print_output_range(critic: EnsembleMLP) -> None:
+    """The least and greatest value each layer-normalised critic can give anywhere, and the ceiling of
+    ``min(Q1, Q2)``: a Q that sits at its ceiling along an episode cannot order those states."""
+    low, high = (bound.squeeze(1).tolist() for bound in critic.output_range())
+    ranges = ", ".join(f"Q{i + 1} [{lo:.1f}, {hi:.1f}]" for i, (lo, hi) in enumerate(zip(low, high)))
+    print(f"critics' output range: {ranges}; min(Q1, Q2) is at most {min(high):.1f}")
+
+
 def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: list[str]):
     """The acting policy (and learned cost) of a model-based agent's checkpoint, at the standard budget plus
     ``overrides``; prints the update count it was saved at."""
@@ -103,6 +111,8 @@ def main(path: Path, episodes: int, every: int, agent_name: str | None, task_id:
         task, checkpoint = get_task(task_id), path
         agent = agent_from_checkpoint(checkpoint, agent_name, task, overrides)
     critic = load_critic(checkpoint, agent)
+    if critic.layer_norm:
+        print_output_range(critic)
     env = make_env(task.env_id, **task.env_kwargs)
     for seed in task.protocol.seeds()[:episodes]:
         episode = play(agent, critic, env, seed)
