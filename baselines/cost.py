@@ -81,11 +81,18 @@ class LearnedCostConfig(ComboConfig):
     the paper's GAIL-form regulariser), or ``airl`` (the logit ``log(1 - c) - log c = -z``). The absorbing state's
     reward is the same form at ``c = absorbing_cost`` (capped at 0.999, so the logit stays finite).
 
-    The default stays ``minus_cost`` on the standard budget's measurements (hopper-mixed, final scores per seed;
-    ``leaderboard/results/``, ``leaderboard/diagnostics/README.md``): ORIL 7.9 / 106.4 / 99.7, TGR 105.3 / 106.7 /
-    101.6, CAMERON 59.9 / 30.7 / 17.1 (seeds 0-2). ``gail`` has one seed there, ORIL's seed 0, at 102.0 where
-    ``-c`` gave 7.9; its critic reads the reward (Q 25-30% below the realised value), where under ``-c`` the
-    conservative term's lift is most of Q. Seeds 1 and 2 of ``gail`` decide between them."""
+    The default stays ``minus_cost``. Hopper-mixed at the standard budget, on the portable datasets
+    (``leaderboard/results/``; ``leaderboard/diagnostics/critic-scale/`` for the runs cut off before they
+    finished):
+
+    - ``minus_cost``: ORIL 59.7 (seed 0), TGR 19.6 (seed 0), CAMERON 55.3 / 26.4 / 106.6.
+    - ``gail``: ORIL seed 1 was at 26.9 at 90k (best 47.3), with Q flat at the layer-normalised critic's ceiling;
+      TGR seed 0 was at about 0 at 20k, its cost saturated at 1, where ``-log c`` is 0 whether the policy lives
+      or falls.
+    - On the earlier datasets, ORIL seed 0 scored 102.0 with ``gail`` and 7.9 with ``-c``.
+
+    No form wins on every seed, and the two measured failures of ``gail`` come from the critic and the
+    classifier, not from the form (``docs/ALGORITHMS.md``)."""
 
     reward_scale: float = 1.0
     """A factor on the learner's reward (the absorbing state's included). The critic's conservative term lifts Q on
