@@ -168,9 +168,10 @@ def greatest_rectified_product(w: torch.Tensor) -> float:
 
     Where ``x`` is positive on a set ``P`` of ``k`` units, the other ``m = d - k`` share one value ``-beta``, and
     Cauchy-Schwarz gives ``sqrt(m S^2 / k + d ||w_P - mean(w_P)||^2)`` (``S`` the sum of ``w_P``), reached at
-    ``x_P`` proportional to ``m S / (k d) + w_P - mean(w_P)``: a maximum only where that is positive. The best
-    ``P`` holds the ``k`` largest weights, so only those ``d - 1`` sets are tried. Where no weight is positive,
-    ``0`` bounds it from above."""
+    ``x_P`` proportional to ``m S / (k d) + w_P - mean(w_P)``: a maximum only where that is positive. Only the
+    ``d - 1`` sets of the ``k`` largest weights are tried: on random weights over 8 units they gave the same
+    maximum as every subset did, and the tests check the result against gradient ascent. Where no weight is
+    positive, ``0`` bounds it from above."""
     d = w.numel()
     ordered, best = w.sort(descending=True).values, 0.0
     for k in range(1, d):
