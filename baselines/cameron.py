@@ -144,7 +144,6 @@ class CAMERON(LearnedCostAgent):
         }
         shapes = {"obs": (data.obs_dim,), "action": (data.act_dim,)}
         self.cost_buffer = RingBuffer(self.config.cost_buffer_size, shapes, self.device)
-        self.starts = torch.as_tensor(data.all().episode_starts, device=self.device)
         self.exploratory = to_tensors(data.exploratory, self.device, ("obs", "action"))
         self.expert = to_tensors(data.expert, self.device, ("obs", "action"))
         self.iteration = 0
@@ -197,8 +196,8 @@ class CAMERON(LearnedCostAgent):
     def mu_idle(self) -> dict[str, torch.Tensor]:
         """``s0`` from episode starts, ``(s, a) ~ G_gamma(s0)``, ``(s+, a+) ~ G_eta(s)``."""
         g = self.generator
-        idx = torch.randint(len(self.starts), (self.config.cost_samples,), generator=g, device=self.device)
-        s, _ = self.occupancy("gamma", self.starts[idx])
+        idx = torch.randint(len(self.episode_starts), (self.config.cost_samples,), generator=g, device=self.device)
+        s, _ = self.occupancy("gamma", self.episode_starts[idx])
         s_plus, a_plus = self.occupancy("eta", s)
         return {"obs": s_plus, "action": a_plus}
 
@@ -208,8 +207,8 @@ class CAMERON(LearnedCostAgent):
         a uniform rollout and a truncated geometric(``eta``) step index."""
         g, idle = self.generator, self.idle["gamma"]
         pool = idle.data_pool(self.config.resample_pool, g)
-        s0 = self.starts[
-            torch.randint(len(self.starts), (self.config.resampled_rollouts,), generator=g, device=self.device)
+        s0 = self.episode_starts[
+            torch.randint(len(self.episode_starts), (self.config.resampled_rollouts,), generator=g, device=self.device)
         ]
         resampled, _ = idle.resampled(s0, pool, self.policy_sample, g, discount=self.config.learner.gamma)
         rows = self.learner.simulate(resampled, self.config.learner.rollout_horizon)

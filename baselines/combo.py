@@ -141,6 +141,11 @@ class ComboConfig:
     """Learner updates between learning-curve points (the suite's evaluator on the task's protocol; 0: none)."""
     model_error_starts: int = 100
     """Start states of the 5-step model-error check against the real simulator (0 skips it)."""
+    model_estimate_starts: int = 100
+    """Episode starts of ``D`` from which each curve point rolls the acting policy out in the learned model, for
+    the offline estimates beside the simulator's score (:meth:`ModelBasedAgent.curve_estimates`; 0: none)."""
+    model_estimate_horizon: int = 300
+    """Steps of each of those rollouts (Hopper's failing policies of issue 12 fall after about 300)."""
 
     BUDGETS: ClassVar[dict] = {
         "smoke": {
@@ -160,6 +165,8 @@ class ComboConfig:
             "dynamics.updates_per_epoch": 10,
             "dynamics.max_epochs": 2,
             "model_error_starts": 5,
+            "model_estimate_starts": 8,
+            "model_estimate_horizon": 20,
             "eval_every": 0,
         },
         "standard": {
@@ -180,7 +187,10 @@ class ComboConfig:
     }
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(("log_every", "checkpoint_every"), AT_LEAST_ONE),
-        **dict.fromkeys(("updates", "eval_every", "model_error_starts"), NON_NEGATIVE),
+        **dict.fromkeys(
+            ("updates", "eval_every", "model_error_starts", "model_estimate_starts", "model_estimate_horizon"),
+            NON_NEGATIVE,
+        ),
     }
 
 
@@ -277,6 +287,23 @@ class ComboLearner:
             if len(obs) == 0:
                 break
         return {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
+
+    @torch.no_grad()
+    def policy_rollout(self, starts: torch.Tensor, horizon: int, generator: torch.Generator) -> dict:
+        """The acting policy's deterministic rollouts in the model from ``starts``, stacked ``(step, start, ...)``:
+        the rows :meth:`simulate` gives, plus ``alive`` (1 up to and including a row's terminating step, 0 after;
+        a terminated row stops moving)."""
+        obs, alive, steps = starts, torch.ones(len(starts), device=self.device), []
+        for _ in range(horizon):
+            action = self.policy.deterministic(obs)
+            next_obs, reward = self.dynamics.step(obs, action, generator)
+            done = self.terminated(next_obs).float()
+            reward = reward if reward is not None else torch.zeros(len(obs), device=self.device)
+            row = {"obs": obs, "action": action, "next_obs": next_obs, "done": done, "true_reward": reward}
+            steps.append({**row, "alive": alive})
+            alive = alive * (1 - done)
+            obs = torch.where(alive[:, None] > 0, next_obs, obs)
+        return {k: torch.stack([step[k] for step in steps]) for k in steps[0]}
 
     def rollout(self, starts: torch.Tensor | None = None) -> None:
         """A round of policy rollouts in the model (from random states of ``D`` by default) into the model buffer."""
@@ -434,7 +461,37 @@ class ModelBasedAgent(TorchAgent):
             total_updates=self.config.updates,
         )
         self.actor = self.learner.policy
+        self.episode_starts = torch.as_tensor(everything.episode_starts, device=self.device)
         return generator
+
+    def learner_reward(self) -> RewardFn:
+        """The reward the learner is trained on (the agent's own: true or learned)."""
+        raise NotImplementedError
+
+    def curve_estimates(self) -> dict[str, float]:
+        """Offline estimates of the acting policy for a curve point, from rollouts in the learned model alone (no
+        simulator, and no reward beyond the agent's own): :meth:`rollout_estimates` of deterministic rollouts of
+        ``model_estimate_horizon`` steps from ``model_estimate_starts`` episode starts of ``D``. Every call draws
+        the same starts and model noise, so curve points differ only by their policy."""
+        n = self.config.model_estimate_starts
+        if not n or getattr(self, "learner", None) is None:
+            return {}
+        generator = torch.Generator(device=self.device).manual_seed(self.seed)
+        pick = torch.randperm(len(self.episode_starts), generator=generator, device=self.device)[:n]
+        rows = self.learner.policy_rollout(self.episode_starts[pick], self.config.model_estimate_horizon, generator)
+        return self.rollout_estimates(rows)
+
+    def rollout_estimates(self, rows: dict[str, torch.Tensor]) -> dict[str, float]:
+        """``model_value``: the mean discounted return under :meth:`learner_reward` (a termination's absorbing
+        reward included, where the reward has one); ``model_length``: the mean steps up to the model's
+        termination."""
+        steps, starts = rows["alive"].shape
+        reward = self.learner_reward()({k: v.flatten(0, 1) for k, v in rows.items()}).view(steps, starts)
+        discount = self.config.learner.gamma ** torch.arange(steps, device=self.device).unsqueeze(1)
+        return {
+            "model_value": (rows["alive"] * discount * reward).sum(0).mean().item(),
+            "model_length": rows["alive"].sum(0).mean().item(),
+        }
 
     def train_learner(self, reward: RewardFn, logger: Logger) -> None:
         """Learner updates on ``reward`` up to ``config.updates``, logging metrics and checkpointing."""
@@ -471,6 +528,10 @@ class COMBO(ModelBasedAgent):
     """COMBO with the true reward: the upper bound (it sees rewards, unlike the IRL agents)."""
 
     uses_true_reward = True
+
+    def learner_reward(self) -> RewardFn:
+        """The true reward (the model's reward head on model rows)."""
+        return true_reward
 
     def fit(self, data: OfflineData, *, logger: Logger) -> None:
         """COMBO (``docs/ALGORITHMS.md``, "COMBO"): the dynamics ensemble with a reward head, then the

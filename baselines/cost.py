@@ -210,6 +210,18 @@ class LearnedCostAgent(ModelBasedAgent):
         """The actor and the cost network."""
         return {"actor": self.actor, "cost": self.learned_cost.net}
 
+    def learner_reward(self) -> Callable[[dict], torch.Tensor]:
+        """The learned cost's reward (:meth:`LearnedCost.reward`)."""
+        return self.learned_cost.reward
+
+    def rollout_estimates(self, rows: dict[str, torch.Tensor]) -> dict[str, float]:
+        """The learner's estimates plus ``model_cost``: the learned cost's mean over the rollouts' living steps
+        (the model-side twin of the curve's ``mean_cost`` on the simulator's visited pairs)."""
+        with torch.no_grad():
+            cost = self.learned_cost.net(rows["obs"].flatten(0, 1), rows["action"].flatten(0, 1))
+        alive = rows["alive"].flatten()
+        return {**super().rollout_estimates(rows), "model_cost": ((cost * alive).sum() / alive.sum()).item()}
+
     @torch.no_grad()
     def cost(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """The learned cost of a batch of state-action pairs, in [0, 1]."""

@@ -56,7 +56,13 @@ NON_NEGATIVE = Bound(0)
 AT_LEAST_ONE = Bound(1)
 FRACTION = Bound(0, 1)
 DISCOUNT = Bound(0, 1, high_open=True)
-BOOKKEEPING_FIELDS = ("log_every", "checkpoint_every", "eval_every")
+BOOKKEEPING_FIELDS = (
+    "log_every",
+    "checkpoint_every",
+    "eval_every",
+    "model_estimate_starts",
+    "model_estimate_horizon",
+)
 """Fields that change how a run is watched, not what it learns: they never make a run a row of its own."""
 
 

@@ -149,6 +149,10 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
             with isolated_rng():
                 result = evaluate(act, task.env_id, task.env_kwargs, task.protocol, ref_min, ref_max, cost_fn)
             point.update({prefix + k: v for k, v in result.items() if k in CURVE_KEYS})
+        estimates = getattr(agent, "curve_estimates", None)
+        if callable(estimates):
+            with isolated_rng():
+                point.update(estimates())
         return point
 
     logger.watch(evaluate_policy, planned.eval_every)

@@ -327,6 +327,31 @@ def test_cosine_actor_decay_reaches_zero_at_the_runs_end_and_leaves_the_critics_
     assert learner.sac.critic_opt.param_groups[0]["lr"] == config.lr
 
 
+def test_model_estimates_discount_the_agents_reward_up_to_the_models_termination(mixed_data, tmp_path):
+    import torch
+
+    agent = fit_smoke("combo", mixed_data[True], tmp_path)
+    alive = torch.tensor([[1.0, 1.0], [1.0, 0.0], [1.0, 0.0]])  # (step, start): the second start ends at step 0
+    rows = {"true_reward": torch.tensor([[1.0, 2.0], [3.0, 5.0], [4.0, 7.0]]), "alive": alive}
+    gamma = agent.config.learner.gamma
+    estimates = agent.rollout_estimates(rows)
+    assert estimates["model_value"] == pytest.approx(((1 + 3 * gamma + 4 * gamma**2) + 2) / 2)
+    assert estimates["model_length"] == 2.0
+
+
+def test_model_estimates_are_a_fixed_function_of_the_policy(mixed_data, tmp_path):
+    import torch
+
+    agent = fit_smoke("oril", mixed_data[False], tmp_path)
+    first = agent.curve_estimates()
+    assert set(first) == {"model_value", "model_length", "model_cost"}
+    assert 1 <= first["model_length"] <= agent.config.model_estimate_horizon and 0 < first["model_cost"] < 1
+    assert agent.curve_estimates() == first
+    with torch.no_grad():
+        agent.learner.policy.trunk[-1].bias += 1.0  # another policy, the same starts and model noise
+    assert agent.curve_estimates() != first
+
+
 def test_the_averaged_policy_trails_the_actor_and_is_what_the_agent_acts_with(mixed_data, tmp_path):
     import torch
 

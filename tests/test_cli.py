@@ -282,7 +282,7 @@ def test_learning_curves_leave_the_final_policy_as_it_was(tiny_suite, tmp_path):
         finals[every] = json.loads((out / "hopper-mixed" / "oril@smoke" / "seed-0.json").read_text())
     curve = finals["10"]["curve"]
     assert [p["updates"] for p in curve] == [10, 20, 30]
-    assert {"mean_return", "normalized_score", "cost_saturation"} <= set(curve[0])
+    assert {"mean_return", "normalized_score", "cost_saturation", "model_value", "model_cost"} <= set(curve[0])
     assert finals["10"]["best"] == max(curve, key=lambda p: p["normalized_score"])
     assert curve[-1]["normalized_score"] == finals["10"]["final"]["normalized_score"]
     assert finals["10"]["final"] == finals["0"]["final"]
