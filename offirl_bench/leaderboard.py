@@ -574,7 +574,61 @@ def _curves_section(rows: dict, figures: Path) -> list[str]:
             cells.append(f"{np.mean(best):.1f} ± {np.std(best):.1f} (n={len(best)})" if best else "–")
         if any(cell != "–" for cell in cells):
             lines.append(f"| {row_name(label, rows[label])} | " + " | ".join(cells) + " |")
-    return lines + [""]
+    return lines + [""] + _offline_selection_section(with_curves, tasks)
+
+
+def _offline_selection_section(with_curves: dict, tasks: list[str]) -> list[str]:
+    table = offline_selection_table(with_curves, tasks)
+    if not table:
+        return []
+    return [
+        "### Policy chosen offline (by the run's own model)",
+        "",
+        "The curve point whose policy has the highest `model_value` (its discounted return under the agent's own "
+        "reward in the run's learned model, from the data's episode starts; no simulator), and how each offline "
+        "signal ranks a run's points against their score (Spearman over the points, mean over seeds; `mean_cost` "
+        "is the learned cost on the simulator's visited states, for comparison). Only runs whose curves carry "
+        "the estimates.",
+        "",
+        *table,
+        "",
+    ]
+
+
+def offline_selection_table(with_curves: dict, tasks: list[str]) -> list[str]:
+    """Markdown: per row and task, the score of the point with the highest ``model_value`` (mean ± std over seeds)
+    and the mean Spearman of ``model_value``, ``-model_cost`` and ``-mean_cost`` with the score over each run's
+    points."""
+    header = "| agent | task | offline pick | model_value | -model_cost | -mean_cost | seeds |"
+    lines = [header, "|---|---|---|---|---|---|---|"]
+    for label, by_task in with_curves.items():
+        for task in tasks:
+            curves = [r["curve"] for r in by_task.get(task, []) if all("model_value" in p for p in r["curve"])]
+            if not curves:
+                continue
+            picks = [max(curve, key=lambda p: p["model_value"])["normalized_score"] for curve in curves]
+            ranks = [
+                _mean_or_dash([score_rank_correlation(curve, key, sign) for curve in curves])
+                for key, sign in (("model_value", 1), ("model_cost", -1), ("mean_cost", -1))
+            ]
+            pick = f"{np.mean(picks):.1f} ± {np.std(picks):.1f}"
+            lines.append(f"| {label} | {task} | {pick} | " + " | ".join(ranks) + f" | {len(curves)} |")
+    return lines if len(lines) > 2 else []
+
+
+def score_rank_correlation(curve: list[dict], key: str, sign: int = 1) -> float | None:
+    """Spearman's rank correlation of ``sign * point[key]`` with the points' normalised score; ``None`` where the
+    points lack ``key``, are fewer than 3, or either side is constant."""
+    from scipy import stats
+
+    points = [p for p in curve if key in p]
+    if len(points) < 3 or len(points) < len(curve):
+        return None
+    signal = [sign * p[key] for p in points]
+    score = [p["normalized_score"] for p in points]
+    if len(set(signal)) < 2 or len(set(score)) < 2:
+        return None
+    return float(stats.spearmanr(signal, score).statistic)
 
 
 def curve_band(runs: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -119,6 +119,21 @@ def test_curves_get_a_figure_per_task_and_the_best_of_run_table(tmp_path):
     assert (tmp_path / "board" / "figures" / "curve-hopper-medium.png").stat().st_size > 1000
 
 
+def test_the_offline_pick_is_the_point_with_the_highest_model_value(tmp_path):
+    results = tmp_path / "results"
+    points = ((10, 5.0, -3.0, 0.9), (20, 40.0, 2.0, 0.2), (30, 20.0, 1.0, 0.4), (40, 30.0, 4.0, 0.3))
+    for seed in range(2):
+        curve = [
+            {"updates": u, "normalized_score": s + seed, "model_value": v, "model_cost": c, "mean_cost": c}
+            for u, s, v, c in points
+        ]
+        write_run(results, "oril", "hopper-mixed", seed, 20.0, curve=curve)
+    write_run(results, "tgr", "hopper-mixed", 0, 20.0, curve=[{"updates": 10, "normalized_score": 1.0}])
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    offline = text[text.index("### Policy chosen offline") :]
+    assert "| oril | hopper-mixed | 30.5 ± 0.5 | 0.800 | 1.000 | 1.000 | 2 |" in offline and "| tgr |" not in offline
+
+
 def test_early_falls_count_the_seeds_whose_final_episodes_mostly_end_within_50_steps(tmp_path):
     results = tmp_path / "results"
     for seed, lengths in enumerate(([20, 30, 1000], [1000, 1000, 49], [1000, 1000, 1000])):
