@@ -611,8 +611,8 @@ def offline_selection_table(with_curves: dict, tasks: list[str]) -> list[str]:
                 _mean_or_dash([score_rank_correlation(curve, key, sign) for curve in curves])
                 for key, sign in (("model_value", 1), ("model_cost", -1), ("mean_cost", -1))
             ]
-            pick = f"{np.mean(picks):.1f} ± {np.std(picks):.1f}"
-            lines.append(f"| {label} | {task} | {pick} | " + " | ".join(ranks) + f" | {len(curves)} |")
+            cells = [f"{np.mean(picks):.1f} ± {np.std(picks):.1f}", *ranks, str(len(curves))]
+            lines.append(f"| {row_name(label, by_task)} | {task} | " + " | ".join(cells) + " |")
     return lines if len(lines) > 2 else []
 
 

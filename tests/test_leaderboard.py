@@ -129,9 +129,12 @@ def test_the_offline_pick_is_the_point_with_the_highest_model_value(tmp_path):
         ]
         write_run(results, "oril", "hopper-mixed", seed, 20.0, curve=curve)
     write_run(results, "tgr", "hopper-mixed", 0, 20.0, curve=[{"updates": 10, "normalized_score": 1.0}])
+    true_reward_curve = [{"updates": u, "normalized_score": s, "model_value": v} for u, s, v, _ in points]
+    write_run(results, "combo", "hopper-medium", 0, 9.0, uses_true_reward=True, curve=true_reward_curve)
     text = build_leaderboard(results, tmp_path / "board").read_text()
     offline = text[text.index("### Policy chosen offline") :]
     assert "| oril | hopper-mixed | 30.5 ± 0.5 | 0.800 | 1.000 | 1.000 | 2 |" in offline and "| tgr |" not in offline
+    assert "| combo † | hopper-medium | 30.0 ± 0.0 | 0.800 | – | – | 1 |" in offline
 
 
 def test_early_falls_count_the_seeds_whose_final_episodes_mostly_end_within_50_steps(tmp_path):
