@@ -124,7 +124,12 @@ class ComboConfig:
     ``leaderboard/diagnostics/README.md``). There, COMBO (true reward, hopper-medium, seed 0) was at 93-107 from
     50k to 100k updates and ended at 101.9. ORIL (hopper-mixed) ended at 7.9 / 106.4 / 99.7 over seeds 0-2,
     and its long curve held the expert's level from 100k. One ORIL run took 41.2 minutes on 2 quiet cores. The
-    old standard (20k updates, uniform real rows, plain critics) left every curve short of its level.
+    old standard (20k updates, uniform real rows, plain critics) left every curve short of its level. Those figures
+    are on the earlier (torch-arithmetic) datasets. On the portable ones, COMBO on hopper-medium ended at 57.0 /
+    10.1 / -0.3 over seeds 0-2 (best 104.5 / 79.0 / 37.9; ``leaderboard/results/``), swinging between neighbouring
+    curve points as the learned-cost agents do, and seed 2 alone took 49.3 minutes on 2 quiet cores. On its final
+    policy, which falls after 12 steps, the critics read 252-379 where the realised return is 7 to -0.65
+    (``baselines.experiments.critic_on_policy``).
     """
 
     learner: LearnerConfig = field(default_factory=LearnerConfig)
