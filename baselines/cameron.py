@@ -236,7 +236,7 @@ class CAMERON(LearnedCostAgent):
     def learner_step(self, updates: int) -> dict[str, float]:
         """``updates`` COMBO updates on the cost's reward; the last update's metrics."""
         for _ in range(updates):
-            metrics = self.learner.update(self.learned_cost.reward)
+            metrics = self.learner.update(self.learner_reward())
         return {k: v.item() for k, v in metrics.items()}
 
     def state_dict(self) -> dict:

@@ -275,20 +275,10 @@ class ComboLearner:
         rollout = torch.arange(len(starts), device=self.device)
         for t in range(horizon):
             action, _ = self.sac.actor.sample(obs, self.generator)
-            next_obs, reward = self.dynamics.step(obs, action, self.generator)
-            done = self.terminated(next_obs)
-            rows.append(
-                {
-                    "obs": obs,
-                    "action": action,
-                    "next_obs": next_obs,
-                    "done": done.float(),
-                    "true_reward": reward if reward is not None else torch.zeros(len(obs), device=self.device),
-                    "t": torch.full((len(obs),), t, device=self.device),
-                    "rollout": rollout,
-                }
-            )
-            obs, rollout = next_obs[~done], rollout[~done]
+            row = self.model_step(obs, action, self.generator)
+            rows.append({**row, "t": torch.full((len(obs),), t, device=self.device), "rollout": rollout})
+            living = row["done"] == 0
+            obs, rollout = row["next_obs"][living], rollout[living]
             if len(obs) == 0:
                 break
         return {k: torch.cat([r[k] for r in rows]) for k in rows[0]}
@@ -296,19 +286,25 @@ class ComboLearner:
     @torch.no_grad()
     def policy_rollout(self, starts: torch.Tensor, horizon: int, generator: torch.Generator) -> dict:
         """The acting policy's deterministic rollouts in the model from ``starts``, stacked ``(step, start, ...)``:
-        the rows :meth:`simulate` gives, plus ``alive`` (1 up to and including a row's terminating step, 0 after;
-        a terminated row stops moving)."""
+        the rows :meth:`model_step` gives, plus ``alive`` (1 up to and including a row's terminating step, 0 after;
+        a terminated row stops moving, and the rollouts end early once every row has terminated)."""
         obs, alive, steps = starts, torch.ones(len(starts), device=self.device), []
         for _ in range(horizon):
-            action = self.policy.deterministic(obs)
-            next_obs, reward = self.dynamics.step(obs, action, generator)
-            done = self.terminated(next_obs).float()
-            reward = reward if reward is not None else torch.zeros(len(obs), device=self.device)
-            row = {"obs": obs, "action": action, "next_obs": next_obs, "done": done, "true_reward": reward}
+            row = self.model_step(obs, self.policy.deterministic(obs), generator)
             steps.append({**row, "alive": alive})
-            alive = alive * (1 - done)
-            obs = torch.where(alive[:, None] > 0, next_obs, obs)
+            alive = alive * (1 - row["done"])
+            if not alive.any():
+                break
+            obs = torch.where(alive[:, None] > 0, row["next_obs"], obs)
         return {k: torch.stack([step[k] for step in steps]) for k in steps[0]}
+
+    def model_step(self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator) -> dict:
+        """One model step of ``action`` from ``obs``: the row ``obs, action, next_obs, done`` (as a float) and
+        ``true_reward`` (the model's reward head; zeros for a model without one)."""
+        next_obs, reward = self.dynamics.step(obs, action, generator)
+        reward = reward if reward is not None else torch.zeros(len(obs), device=self.device)
+        done = self.terminated(next_obs).float()
+        return {"obs": obs, "action": action, "next_obs": next_obs, "done": done, "true_reward": reward}
 
     def rollout(self, starts: torch.Tensor | None = None) -> None:
         """A round of policy rollouts in the model (from random states of ``D`` by default) into the model buffer."""
@@ -543,4 +539,4 @@ class COMBO(ModelBasedAgent):
         conservative learner on the true reward."""
         self.start_learner(data, logger, with_reward=True)
         self.resume(logger)
-        self.train_learner(true_reward, logger)
+        self.train_learner(self.learner_reward(), logger)

@@ -253,7 +253,7 @@ class CostFirstAgent(LearnedCostAgent):
         if not self.resume(logger):
             name = type(self).__name__
             self.learned_cost.train(self.cost_loss(), data, generator, logger, self.config.cost_updates, name)
-        self.train_learner(self.learned_cost.reward, logger)
+        self.train_learner(self.learner_reward(), logger)
 
     def cost_loss(self) -> CostLoss:
         """The classifier's loss at this config."""
