@@ -89,6 +89,11 @@ class LearnerConfig:
     """Steps of each model rollout."""
     rollout_batch: int = 2_000
     """Model rollouts started each round."""
+    rollout_start_share: float = 0.0
+    """Share of each round's model rollouts that start from the episode starts of ``D`` (the states every
+    evaluation episode starts from); the rest start from uniform states of ``D``. 0: all uniform (COMBO and the
+    paper), where an episode start is one state in about 340 on hopper-medium, so the policy's first steps are
+    rarely rolled out and the critic's values there are extrapolated (issue 12's critic probe of session 21)."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
@@ -110,6 +115,7 @@ class LearnerConfig:
         "gamma": DISCOUNT,
         "tau": Bound(0, 1, low_open=True),
         "real_fraction": FRACTION,
+        "rollout_start_share": FRACTION,
         "beta": Bound(-1),
         "expert_fraction": Bound(-1, 1),
     }
@@ -249,6 +255,8 @@ class ComboLearner:
             "next_obs": torch.as_tensor(real.next_obs, device=device),
             "done": torch.as_tensor(real.terminated, dtype=torch.float32, device=device),
         }
+        self.episode_starts = torch.as_tensor(real.episode_starts, device=device)
+        """The first state of every episode of ``D``."""
         if real.reward is not None:
             self.real["true_reward"] = torch.as_tensor(real.reward, device=device)
         capacity = config.rollout_batch * config.rollout_horizon * config.rollout_retain
@@ -266,6 +274,16 @@ class ComboLearner:
         """``n`` states drawn uniformly from ``D``."""
         idx = torch.randint(len(self.real["obs"]), (n,), generator=self.generator, device=self.device)
         return self.real["obs"][idx]
+
+    def rollout_starts(self) -> torch.Tensor:
+        """A round's ``rollout_batch`` start states: uniform states of ``D``, then ``rollout_start_share`` of
+        them drawn from its episode starts."""
+        from_starts = int(round(self.config.rollout_batch * self.config.rollout_start_share))
+        uniform = self.random_states(self.config.rollout_batch - from_starts)
+        if from_starts == 0:
+            return uniform
+        idx = torch.randint(len(self.episode_starts), (from_starts,), generator=self.generator, device=self.device)
+        return torch.cat([uniform, self.episode_starts[idx]])
 
     @torch.no_grad()
     def simulate(self, starts: torch.Tensor, horizon: int) -> dict[str, torch.Tensor]:
@@ -307,8 +325,8 @@ class ComboLearner:
         return {"obs": obs, "action": action, "next_obs": next_obs, "done": done, "true_reward": reward}
 
     def rollout(self, starts: torch.Tensor | None = None) -> None:
-        """A round of policy rollouts in the model (from random states of ``D`` by default) into the model buffer."""
-        starts = self.random_states(self.config.rollout_batch) if starts is None else starts
+        """A round of policy rollouts in the model (from :meth:`rollout_starts` by default) into the model buffer."""
+        starts = self.rollout_starts() if starts is None else starts
         rows = self.simulate(starts, self.config.rollout_horizon)
         self.model_buffer.add({k: rows[k] for k in self.model_buffer.data})
 
@@ -462,7 +480,7 @@ class ModelBasedAgent(TorchAgent):
             total_updates=self.config.updates,
         )
         self.actor = self.learner.policy
-        self.episode_starts = torch.as_tensor(everything.episode_starts, device=self.device)
+        self.episode_starts = self.learner.episode_starts
         return generator
 
     def learner_reward(self) -> RewardFn:

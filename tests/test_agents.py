@@ -240,6 +240,28 @@ def test_expert_fraction_sets_apart_that_share_of_the_real_rows():
         assert from_expert == expected if expected is not None else from_expert < 16
 
 
+@pytest.mark.parametrize("share, from_starts", [(0.25, 16), (0.0, 0)])
+def test_rollout_start_share_starts_that_share_of_a_rounds_rollouts_at_episode_starts(share, from_starts):
+    import dataclasses
+
+    import torch
+
+    from baselines.combo import ComboConfig
+    from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data, synthetic_learner
+
+    data = synthetic_hopper_data(rows=1000)
+    data.episode_starts = np.full((3, OBS_DIM), 1000.0, np.float32)  # no state of D equals an episode start
+    model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(members=2, elites=1, hidden=8, layers=1), False)
+    smoke = make_config(ComboConfig, "smoke").learner
+    config = dataclasses.replace(smoke, rollout_batch=64, rollout_start_share=share)
+    starts = synthetic_learner(config, data, model).rollout_starts()
+    at_episode_starts = (starts == 1000.0).all(dim=1)
+    assert len(starts) == 64 and int(at_episode_starts.sum()) == from_starts
+    uniform = synthetic_learner(dataclasses.replace(config, rollout_start_share=0.0), data, model).rollout_starts()
+    assert torch.equal(starts[: 64 - from_starts], uniform[: 64 - from_starts])  # the uniform draws stay as they were
+
+
 def test_conservative_term_equals_a_plain_loop_over_states_critics_and_samples():
     """The fused, reshaped CQL(H) term against the formula computed one state, critic and action at a time."""
     import math
