@@ -94,6 +94,9 @@ class LearnerConfig:
     evaluation episode starts from); the rest start from uniform states of ``D``. 0: all uniform (COMBO and the
     paper), where an episode start is one state in about 340 on hopper-medium, so the policy's first steps are
     rarely rolled out and the critic's values there are extrapolated (issue 12's critic probe of session 21)."""
+    rollout_start_horizon: int = 0
+    """Steps of the rollouts that start from episode starts (``rollout_start_share``); 0: ``rollout_horizon``.
+    Longer ones follow the policy's own early trajectory to where it falls."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
@@ -109,6 +112,7 @@ class LearnerConfig:
             AT_LEAST_ONE,
         ),
         "rollout_every": NON_NEGATIVE,
+        "rollout_start_horizon": NON_NEGATIVE,
         "lr": POSITIVE,
         "actor_lr": Bound(-1),
         "policy_average": Bound(0, 1, high_open=True),
@@ -259,7 +263,11 @@ class ComboLearner:
         """The first state of every episode of ``D``."""
         if real.reward is not None:
             self.real["true_reward"] = torch.as_tensor(real.reward, device=device)
-        capacity = config.rollout_batch * config.rollout_horizon * config.rollout_retain
+        self.start_horizon = config.rollout_start_horizon or config.rollout_horizon
+        """Steps of the rollouts from episode starts."""
+        from_starts = self.rollouts_from_starts()
+        per_round = (config.rollout_batch - from_starts) * config.rollout_horizon + from_starts * self.start_horizon
+        capacity = per_round * config.rollout_retain
         shapes = {"obs": (obs_dim,), "action": (act_dim,), "next_obs": (obs_dim,), "done": (), "true_reward": ()}
         self.model_buffer = RingBuffer(capacity, shapes, device)
         self.terminated = termination_fn(env_id)
@@ -275,15 +283,17 @@ class ComboLearner:
         idx = torch.randint(len(self.real["obs"]), (n,), generator=self.generator, device=self.device)
         return self.real["obs"][idx]
 
-    def rollout_starts(self) -> torch.Tensor:
-        """A round's ``rollout_batch`` start states: uniform states of ``D``, then ``rollout_start_share`` of
-        them drawn from its episode starts."""
-        from_starts = int(round(self.config.rollout_batch * self.config.rollout_start_share))
+    def rollouts_from_starts(self) -> int:
+        """How many of a round's rollouts start from episode starts (``rollout_start_share``)."""
+        return int(round(self.config.rollout_batch * self.config.rollout_start_share))
+
+    def rollout_starts(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """A round's start states: uniform states of ``D``, then :meth:`rollouts_from_starts` of its episode
+        starts."""
+        from_starts = self.rollouts_from_starts()
         uniform = self.random_states(self.config.rollout_batch - from_starts)
-        if from_starts == 0:
-            return uniform
         idx = torch.randint(len(self.episode_starts), (from_starts,), generator=self.generator, device=self.device)
-        return torch.cat([uniform, self.episode_starts[idx]])
+        return uniform, self.episode_starts[idx]
 
     @torch.no_grad()
     def simulate(self, starts: torch.Tensor, horizon: int) -> dict[str, torch.Tensor]:
@@ -326,9 +336,16 @@ class ComboLearner:
 
     def rollout(self, starts: torch.Tensor | None = None) -> None:
         """A round of policy rollouts in the model (from :meth:`rollout_starts` by default) into the model buffer."""
-        starts = self.rollout_starts() if starts is None else starts
-        rows = self.simulate(starts, self.config.rollout_horizon)
-        self.model_buffer.add({k: rows[k] for k in self.model_buffer.data})
+        horizon = self.config.rollout_horizon
+        if starts is not None:
+            rounds = [self.simulate(starts, horizon)]
+        elif self.start_horizon == horizon:
+            rounds = [self.simulate(torch.cat(self.rollout_starts()), horizon)]
+        else:
+            uniform, from_starts = self.rollout_starts()
+            rounds = [self.simulate(uniform, horizon), self.simulate(from_starts, self.start_horizon)]
+        for rows in rounds:
+            self.model_buffer.add({k: rows[k] for k in self.model_buffer.data})
 
     def update(self, reward_fn: RewardFn) -> dict[str, torch.Tensor]:
         """One learner update; rolls out first when a round is due."""

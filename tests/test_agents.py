@@ -255,11 +255,40 @@ def test_rollout_start_share_starts_that_share_of_a_rounds_rollouts_at_episode_s
     model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(members=2, elites=1, hidden=8, layers=1), False)
     smoke = make_config(ComboConfig, "smoke").learner
     config = dataclasses.replace(smoke, rollout_batch=64, rollout_start_share=share)
-    starts = synthetic_learner(config, data, model).rollout_starts()
-    at_episode_starts = (starts == 1000.0).all(dim=1)
-    assert len(starts) == 64 and int(at_episode_starts.sum()) == from_starts
-    uniform = synthetic_learner(dataclasses.replace(config, rollout_start_share=0.0), data, model).rollout_starts()
-    assert torch.equal(starts[: 64 - from_starts], uniform[: 64 - from_starts])  # the uniform draws stay as they were
+    uniform, episode_starts = synthetic_learner(config, data, model).rollout_starts()
+    assert len(uniform) == 64 - from_starts and len(episode_starts) == from_starts
+    assert (episode_starts == 1000.0).all() and not (uniform == 1000.0).all(dim=1).any()
+    all_uniform, _ = synthetic_learner(
+        dataclasses.replace(config, rollout_start_share=0.0), data, model
+    ).rollout_starts()
+    assert torch.equal(uniform, all_uniform[: len(uniform)])  # the uniform draws stay as they were
+
+
+def test_rollouts_from_episode_starts_run_their_own_horizon():
+    import dataclasses
+
+    import torch
+
+    from baselines.combo import ComboConfig
+    from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+    from baselines.experiments.bench import ACT_DIM, OBS_DIM, synthetic_hopper_data, synthetic_learner
+
+    data = synthetic_hopper_data(rows=1000)
+    data.obs[:, 1:] *= 0.01  # healthy Hopper states, so that no rollout terminates
+    data.episode_starts = np.full((3, OBS_DIM), 0.5, np.float32)
+    data.episode_starts[:, :2] = 1.25, 0.0
+    model = DynamicsEnsemble(OBS_DIM, ACT_DIM, DynamicsConfig(members=2, elites=1, hidden=8, layers=1), False)
+    model.step = lambda obs, action, generator: (obs, None)  # a model that stands still: no rollout terminates
+    smoke = make_config(ComboConfig, "smoke").learner
+    config = dataclasses.replace(
+        smoke, rollout_batch=10, rollout_horizon=2, rollout_start_share=0.2, rollout_start_horizon=7, rollout_retain=1
+    )
+    learner = synthetic_learner(config, data, model)
+    learner.rollout()
+    buffer = learner.model_buffer
+    assert buffer.size == buffer.capacity == 8 * 2 + 2 * 7
+    from_episode_starts = (buffer.data["obs"] == torch.as_tensor(data.episode_starts[0])).all(dim=1)
+    assert int(from_episode_starts.sum()) == 2 * 7
 
 
 def test_conservative_term_equals_a_plain_loop_over_states_critics_and_samples():
