@@ -93,7 +93,11 @@ class LearnerConfig:
     """Share of each round's model rollouts that start from the episode starts of ``D`` (the states every
     evaluation episode starts from); the rest start from uniform states of ``D``. 0: all uniform (COMBO and the
     paper), where an episode start is one state in about 340 on hopper-medium, so the policy's first steps are
-    rarely rolled out and the critic's values there are extrapolated (issue 12's critic probe of session 21)."""
+    rarely rolled out and the critic's values there are extrapolated (issue 12's critic probe of session 21).
+    Measured at 0.1 (COMBO, hopper-medium, seeds 1 and 2, standard budget, 5k-60k updates;
+    ``leaderboard/diagnostics/rollout-start-share/``): the curve's mean score rose from 5.7 / 5.4 to 14.2 / 16.6
+    and its points whose episodes end within 50 steps fell from 9 / 7 to 4 / 3 of 12, but it still swings, and the
+    critic now overvalues the policy's states 10-30 steps in (Q 166-214 where 33-9 is realised)."""
     rollout_start_horizon: int = 0
     """Steps of the rollouts that start from episode starts (``rollout_start_share``); 0: ``rollout_horizon``.
     Longer ones follow the policy's own early trajectory to where it falls."""
