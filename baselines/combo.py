@@ -100,7 +100,11 @@ class LearnerConfig:
     critic now overvalues the policy's states 10-30 steps in (Q 166-214 where 33-9 is realised)."""
     rollout_start_horizon: int = 0
     """Steps of the rollouts that start from episode starts (``rollout_start_share``); 0: ``rollout_horizon``.
-    Longer ones follow the policy's own early trajectory to where it falls."""
+    Longer ones follow the policy's own early trajectory to where it falls. Measured at 50 with
+    ``rollout_start_share=0.1`` (COMBO, hopper-medium, seeds 1 and 2, standard budget;
+    ``leaderboard/diagnostics/rollout-start-share/``): finals 95.3 / 54.8 against the standard records' 10.1 /
+    -0.3, mean curve point 41.4 / 47.8 against 9.2 / 7.1, and 1 / 1 of 20 curve points with episodes ending
+    within 50 steps on average against 13 / 11. Two seeds, not yet a default."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
