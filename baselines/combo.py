@@ -347,7 +347,7 @@ class ComboLearner:
         horizon = self.config.rollout_horizon
         if starts is not None:
             rounds = [self.simulate(starts, horizon)]
-        elif self.start_horizon == horizon:
+        elif self.start_horizon == horizon:  # one rollout over all starts: the draws of the runs made before
             rounds = [self.simulate(torch.cat(self.rollout_starts()), horizon)]
         else:
             uniform, from_starts = self.rollout_starts()
