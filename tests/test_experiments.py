@@ -42,3 +42,26 @@ def test_the_bench_times_its_cases_in_turn_every_round():
     rates = interleaved_rates(steps, repeats=3, per_repeat=2, warmup=1)
     assert calls == ["a", "b"] + ["a", "a", "b", "b"] * 3
     assert rates.keys() == {"a", "b"} and all(rate > 0 for rate in rates.values())
+
+
+def test_model_probe_sets_the_runs_own_ensemble_against_the_simulator(tiny_suite, tmp_path, capsys):
+    from baselines.experiments.model_on_policy import main as model_probe
+
+    args = ("eval", "--agent", "combo", "--task", "hopper-medium", "--budget", "smoke", "--out", str(tmp_path))
+    assert main(list(args)) == 0
+    (run_dir,) = (tmp_path / "hopper-medium").glob("combo@smoke*/seed-0")
+    model_probe(run_dir / "checkpoint.pt", "combo", "hopper-medium", 0, [], episodes=2, draws=3, budget="smoke")
+    printed = capsys.readouterr().out
+    assert "ensemble: from the cache" in printed  # the run's ensemble, not one trained again
+    assert printed.count("episode seed") == 2 and printed.count("drift after 5, 10, 15, 20 steps") == 2
+
+
+def test_the_model_probe_names_the_hopper_check_a_state_fails():
+    import torch
+
+    from baselines.experiments.model_on_policy import hopper_failed_check
+
+    healthy = torch.tensor([1.2, 0.0, *[0.0] * 9])
+    low, tilted, wild = healthy.clone(), healthy.clone(), healthy.clone()
+    low[0], tilted[1], wild[5] = 0.6, 0.25, 150.0
+    assert hopper_failed_check(torch.stack([healthy, low, tilted, wild])) == ["", "height", "angle", "range"]

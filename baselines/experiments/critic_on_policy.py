@@ -84,11 +84,11 @@ def print_output_range(critic: EnsembleMLP) -> None:
     print(f"critics' output range: {ranges}; min(Q1, Q2) is at most {min(high):.1f}")
 
 
-def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: list[str]):
-    """The acting policy (and learned cost) of a model-based agent's checkpoint, at the standard budget plus
-    ``overrides``; prints the update count it was saved at."""
+def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: list[str], budget: str = "standard"):
+    """The acting policy (and learned cost) of a model-based agent's checkpoint, at ``budget`` plus ``overrides``;
+    prints the update count it was saved at."""
     cls = resolve_agent(agent_name)
-    agent = cls(make_config(cls.Config, "standard", overrides), seed=0, device="cpu")
+    agent = cls(make_config(cls.Config, budget, overrides), seed=0, device="cpu")
     agent.dims, generator = data_dims(load_offline_data(task)), agent.make_generator()
     agent.build(agent.dims, generator)
     state = torch.load(checkpoint, map_location="cpu", weights_only=True)["agent"]
