@@ -101,10 +101,12 @@ class LearnerConfig:
     rollout_start_horizon: int = 0
     """Steps of the rollouts that start from episode starts (``rollout_start_share``); 0: ``rollout_horizon``.
     Longer ones follow the policy's own early trajectory to where it falls. Measured at 50 with
-    ``rollout_start_share=0.1`` (COMBO, hopper-medium, seeds 1 and 2, standard budget;
-    ``leaderboard/diagnostics/rollout-start-share/``): finals 95.3 / 54.8 against the standard records' 10.1 /
-    -0.3, mean curve point 41.4 / 47.8 against 9.2 / 7.1, and 1 / 1 of 20 curve points with episodes ending
-    within 50 steps on average against 13 / 11. Two seeds, not yet a default."""
+    ``rollout_start_share=0.1`` (standard budget; ``leaderboard/diagnostics/rollout-start-share/``): COMBO on
+    hopper-medium, seeds 0 / 1 / 2, finals -0.4 / 95.3 / 54.8 (mean 49.9) against the standard records' 57.0 /
+    10.1 / -0.3 (22.3), mean curve point 14.8 / 41.4 / 47.8 against 19.0 / 9.2 / 7.1, and 8 / 1 / 1 of 20 curve
+    points with episodes ending within 50 steps on average against 10 / 13 / 11; ORIL on hopper-mixed, seed 0,
+    final 12.0 against 59.7, where an episode start is already one state in 42. Not a default: it helps COMBO on
+    average but collapses its best standard seed, and harms ORIL."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
