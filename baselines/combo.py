@@ -103,7 +103,7 @@ class LearnerConfig:
     Longer ones follow the policy's own early trajectory to where it falls. Measured at 50 with
     ``rollout_start_share=0.1`` (standard budget; ``leaderboard/diagnostics/rollout-start-share/``): COMBO on
     hopper-medium, seeds 0 / 1 / 2, finals -0.4 / 95.3 / 54.8 (mean 49.9) against the standard records' 57.0 /
-    10.1 / -0.3 (22.3), mean curve point 14.8 / 41.4 / 47.8 against 19.0 / 9.2 / 7.1, and 8 / 1 / 1 of 20 curve
+    10.1 / -0.3 (22.3), mean curve point 14.8 / 41.4 / 47.8 against 18.9 / 9.2 / 7.1, and 8 / 1 / 1 of 20 curve
     points with episodes ending within 50 steps on average against 10 / 13 / 11; ORIL on hopper-mixed, seed 0,
     final 12.0 against 59.7, where an episode start is already one state in 42. Not a default: it helps COMBO on
     average but collapses its best standard seed, and harms ORIL."""
