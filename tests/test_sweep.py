@@ -16,6 +16,7 @@ from offirl_bench.sweep import SweepRun, expand_grid, first_failure_line, read_g
 
 GRID = ["--agents", "bc", "combo", "--tasks", "hopper-mixed", "hopper-medium", "--seeds", "0", "1", "--budget", "smoke"]
 REPO = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.xdist_group("sweep")  # one worker: the sweeps share a module fixture and start Ray clusters
 
 
 def sweep_command(out: Path, *extra: str) -> list[str]:
