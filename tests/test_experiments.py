@@ -26,10 +26,11 @@ def test_critic_probe_reads_the_runs_critics_and_its_values_obey_the_bellman_sum
     tail = absorbing_reward(agent.config.absorbing_cost, agent.config.reward_form) / (1 - gamma)
     expected_last = reward[-1] + gamma * (tail if episode["terminated"] else 0.0)
     assert values[-1] == pytest.approx(expected_last)
-    probe(run_dir, episodes=1, every=10, agent_name=None, task_id=None, overrides=[])
+    probe(run_dir, episodes=1, every=10, agent_name=None, task_id=None, overrides=[], starts=5)
     printed = capsys.readouterr().out
     ceiling = critic.output_range()[1].min().item()
     assert f"min(Q1, Q2) is at most {ceiling:.1f}" in printed and "episode seed 1000000" in printed
+    assert "at 5 episode starts of D: Q of the action of data" in printed
     assert all(q <= ceiling + 1e-4 for q in episode["q"])
 
 

@@ -1,5 +1,5 @@
 """Compare a finished run's critic with what its policy really earns, on the task's own evaluation episodes.
-Usage: python -m baselines.experiments.critic_on_policy RUN_DIR [--episodes N] [--every K]
+Usage: python -m baselines.experiments.critic_on_policy RUN_DIR [--episodes N] [--every K] [--starts N]
        python -m baselines.experiments.critic_on_policy CHECKPOINT --agent NAME --task TASK [--set K=V ...]
 
 ``RUN_DIR`` is a finished run's folder (``<out>/<task>/<label>/seed-<n>``) holding ``agent.pt`` and
@@ -11,6 +11,8 @@ critics' value ``min(Q1, Q2)(s_t, a_t)`` next to the discounted return the learn
 reward after a termination; for a true-reward agent it is the environment's reward. A truncated episode's
 remainder counts 0 (not the critic's value, which is what is being checked). The diagnostic behind the Q finding in
 leaderboard/diagnostics/README.md. Layer-normalised critics first print the range their output can reach.
+``--starts N`` then sets the policy's action beside the data's own and a uniform one at the first ``N`` episode
+starts of ``D``: whether the actor follows its critic where every evaluation episode begins.
 """
 
 import argparse
@@ -100,7 +102,29 @@ def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: li
     return agent
 
 
-def main(path: Path, episodes: int, every: int, agent_name: str | None, task_id: str | None, overrides) -> None:
+@torch.no_grad()
+def start_action_values(agent, critic: EnsembleMLP, data, n: int) -> str:
+    """``min(Q1, Q2)`` at the first ``n`` episode starts of ``D`` for the data's action, the policy's and a uniform
+    one (means), and the share of the starts where the policy's action is valued above the data's."""
+    everything = data.all()
+    first = np.flatnonzero(everything.timestep == 0)[:n]
+    s = torch.as_tensor(everything.obs[first], dtype=torch.float32)
+    low, high = (torch.as_tensor(b, dtype=torch.float32) for b in (data.action_low, data.action_high))
+    uniform = low + (high - low) * torch.rand((len(s), len(low)), generator=torch.Generator().manual_seed(0))
+    actions = {
+        "data": torch.as_tensor(everything.action[first], dtype=torch.float32),
+        "policy": torch.as_tensor(agent.act(everything.obs[first]), dtype=torch.float32),
+        "uniform": uniform,
+    }
+    q = {k: critic(torch.cat([s, a], -1)).squeeze(-1).min(0).values for k, a in actions.items()}
+    means = ", ".join(f"{k} {v.mean().item():.1f}" for k, v in q.items())
+    ahead = (q["policy"] > q["data"]).float().mean().item()
+    return f"at {len(s)} episode starts of D: Q of the action of {means}; the policy's above the data's at {ahead:.0%}"
+
+
+def main(
+    path: Path, episodes: int, every: int, agent_name: str | None, task_id: str | None, overrides, starts: int = 0
+) -> None:
     """Print Q against the realised value along ``episodes`` of the task's protocol."""
     torch.set_num_threads(1)
     if agent_name is None:
@@ -122,6 +146,8 @@ def main(path: Path, episodes: int, every: int, agent_name: str | None, task_id:
         for t in sorted({*range(0, n, every), n - 1}):
             q, reward = episode["q"][t], episode["reward"][t]
             print(f"  t={t:4d}  Q={q:9.2f}  realised={values[t]:9.2f}  reward={reward:7.3f}")
+    if starts:
+        print(start_action_values(agent, critic, load_offline_data(task), starts))
 
 
 if __name__ == "__main__":
@@ -132,7 +158,8 @@ if __name__ == "__main__":
     parser.add_argument("--set", nargs="+", default=[], dest="overrides", help="fields the checkpoint's run set")
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--every", type=int, default=10, help="print every K-th step (and the last)")
+    parser.add_argument("--starts", type=int, default=0, help="compare actions at the first N episode starts of D")
     args = parser.parse_args()
     if (args.agent is None) != (args.task is None):
         parser.error("a checkpoint needs both --agent and --task")
-    main(args.path, args.episodes, args.every, args.agent, args.task, args.overrides)
+    main(args.path, args.episodes, args.every, args.agent, args.task, args.overrides, args.starts)
