@@ -22,11 +22,20 @@ from offirl_bench.tasks import env_family
 TerminationFn = Callable[[torch.Tensor], torch.Tensor]
 
 
+def hopper_failed_checks(next_obs: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Hopper-v5's health checks, each true where ``next_obs`` fails it: ``height``, ``angle`` and ``range``."""
+    z, angle = next_obs[..., 0], next_obs[..., 1]
+    return {
+        "height": ~(z > 0.7),
+        "angle": ~((angle > -0.2) & (angle < 0.2)),
+        "range": ~(next_obs[..., 1:].abs() < 100).all(-1),
+    }
+
+
 def hopper_terminated(next_obs: torch.Tensor) -> torch.Tensor:
     """Hopper-v5: unhealthy height, angle or state."""
-    z, angle = next_obs[..., 0], next_obs[..., 1]
-    healthy = (z > 0.7) & (angle > -0.2) & (angle < 0.2) & (next_obs[..., 1:].abs() < 100).all(-1)
-    return ~healthy
+    failed = hopper_failed_checks(next_obs)
+    return failed["height"] | failed["angle"] | failed["range"]
 
 
 def ant_terminated(next_obs: torch.Tensor) -> torch.Tensor:

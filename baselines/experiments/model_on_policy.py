@@ -32,7 +32,7 @@ import torch
 
 from baselines.dynamics import cached_dynamics
 from baselines.experiments.critic_on_policy import agent_from_checkpoint
-from baselines.termination import termination_fn
+from baselines.termination import hopper_failed_checks, termination_fn
 from offirl_bench.data import load_offline_data
 from offirl_bench.envs import make_env
 from offirl_bench.tasks import env_family, get_task
@@ -40,12 +40,7 @@ from offirl_bench.tasks import env_family, get_task
 
 def hopper_failed_check(next_obs: torch.Tensor) -> list[str]:
     """Per row, the first Hopper-v5 health check ``next_obs`` fails (``height``, ``angle``, ``range``) or ``""``."""
-    z, angle = next_obs[:, 0], next_obs[:, 1]
-    checks = {
-        "height": z <= 0.7,
-        "angle": (angle <= -0.2) | (angle >= 0.2),
-        "range": next_obs[:, 1:].abs().ge(100).any(-1),
-    }
+    checks = hopper_failed_checks(next_obs)
     return [next((name for name, failed in checks.items() if failed[i]), "") for i in range(len(next_obs))]
 
 
