@@ -43,26 +43,40 @@ def load_critic(checkpoint: Path, agent) -> EnsembleMLP:
 
 
 @torch.no_grad()
-def play(agent, critic: EnsembleMLP, env, seed: int) -> dict[str, np.ndarray]:
-    """One deterministic episode: per step the critics' value, the learner's reward, and whether it terminated."""
+def play_episode(agent, env, seed: int) -> dict:
+    """One deterministic episode in the simulator: its states (the last one included), actions, environment rewards
+    and whether it terminated."""
     obs, _ = env.reset(seed=seed)
-    q, reward, terminated, done = [], [], False, False
+    states, actions, rewards, done, terminated = [obs], [], [], False, False
     while not done:
         action = agent.act(obs[None])[0]
-        s = torch.as_tensor(obs[None], dtype=torch.float32)
-        a = torch.as_tensor(action[None], dtype=torch.float32)
-        q.append(critic(torch.cat([s, a], -1)).squeeze(-1).min(0).values.item())
         obs, env_reward, terminated, truncated, _ = env.step(action)
-        reward.append(learner_reward(agent, s, a, env_reward))
+        states.append(obs)
+        actions.append(action)
+        rewards.append(env_reward)
         done = terminated or truncated
-    return {"q": np.array(q), "reward": np.array(reward), "terminated": terminated}
+    return {
+        "obs": np.array(states, dtype=np.float32),
+        "action": np.array(actions, dtype=np.float32),
+        "env_reward": np.array(rewards),
+        "terminated": terminated,
+    }
 
 
-def learner_reward(agent, s: torch.Tensor, a: torch.Tensor, env_reward: float) -> float:
-    """The reward the learner trains on for one step."""
+@torch.no_grad()
+def play(agent, critic: EnsembleMLP, env, seed: int) -> dict[str, np.ndarray]:
+    """One deterministic episode: per step the critics' value, the learner's reward, and whether it terminated."""
+    episode = play_episode(agent, env, seed)
+    s, a = torch.as_tensor(episode["obs"][:-1]), torch.as_tensor(episode["action"])
+    q = critic(torch.cat([s, a], -1)).squeeze(-1).min(0).values.numpy()
+    return {"q": q, "reward": learner_rewards(agent, s, a, episode["env_reward"]), "terminated": episode["terminated"]}
+
+
+def learner_rewards(agent, s: torch.Tensor, a: torch.Tensor, env_reward: np.ndarray) -> np.ndarray:
+    """The rewards the learner trains on for an episode's steps."""
     if not hasattr(agent, "learned_cost"):
-        return float(env_reward)
-    return agent.learned_cost.step_reward(s, a).item()
+        return env_reward.astype(np.float64)
+    return agent.learned_cost.step_reward(s, a).numpy().astype(np.float64)
 
 
 def realised_values(episode: dict, agent) -> np.ndarray:

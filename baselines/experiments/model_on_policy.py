@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from baselines.dynamics import cached_dynamics
-from baselines.experiments.critic_on_policy import agent_from_checkpoint
+from baselines.experiments.critic_on_policy import agent_from_checkpoint, play_episode
 from baselines.termination import hopper_failed_checks, termination_fn
 from offirl_bench.data import load_offline_data
 from offirl_bench.envs import make_env
@@ -42,24 +42,6 @@ def hopper_failed_check(next_obs: torch.Tensor) -> list[str]:
     """Per row, the first Hopper-v5 health check ``next_obs`` fails (``height``, ``angle``, ``range``) or ``""``."""
     checks = hopper_failed_checks(next_obs)
     return [next((name for name, failed in checks.items() if failed[i]), "") for i in range(len(next_obs))]
-
-
-@torch.no_grad()
-def play(agent, env, seed: int) -> dict[str, np.ndarray]:
-    """One deterministic episode in the simulator: its states, actions and whether it terminated."""
-    obs, _ = env.reset(seed=seed)
-    states, actions, done, terminated = [obs], [], False, False
-    while not done:
-        action = agent.act(obs[None])[0]
-        obs, _, terminated, truncated, _ = env.step(action)
-        states.append(obs)
-        actions.append(action)
-        done = terminated or truncated
-    return {
-        "obs": np.array(states, dtype=np.float32),
-        "action": np.array(actions, dtype=np.float32),
-        "terminated": terminated,
-    }
 
 
 @torch.no_grad()
@@ -148,7 +130,11 @@ def main(
     terminated, env = termination_fn(task.env_id), make_env(task.env_id, **task.env_kwargs)
     generator = torch.Generator().manual_seed(seed)
     for episode_seed in task.protocol.seeds()[:episodes]:
-        print(probe_episode(model, terminated, agent, play(agent, env, episode_seed), episode_seed, draws, generator))
+        print(
+            probe_episode(
+                model, terminated, agent, play_episode(agent, env, episode_seed), episode_seed, draws, generator
+            )
+        )
 
 
 def probe_episode(model, terminated, agent, episode: dict, episode_seed: int, draws: int, generator) -> str:
