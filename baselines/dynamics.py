@@ -167,7 +167,7 @@ def train_dynamics(
     optimiser = fused_adam(model.parameters(), config.lr)
     best = torch.full((config.members,), float("inf"), device=device)
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
-    stale, epochs, started = 0, 0, time.perf_counter()
+    stale, epochs, history, started = 0, 0, [], time.perf_counter()
     while epochs < config.max_epochs and stale < config.patience:
         epochs += 1
         for _ in range(config.updates_per_epoch):
@@ -179,6 +179,7 @@ def train_dynamics(
             if progress is not None:
                 progress.update(1)
         errors = holdout_mse(model, obs[holdout], action[holdout], target[holdout])
+        history.append(float(errors.min()))
         improved = errors < best * 0.99
         if improved.any():
             _keep_members(best_state, model.state_dict(), improved)
@@ -195,6 +196,7 @@ def train_dynamics(
         "updates": epochs * config.updates_per_epoch,
         "train_s": time.perf_counter() - started,
         "early_stopped": stale >= config.patience,
+        "best_holdout_mse_by_epoch": history,
     }
     return model, report
 

@@ -52,6 +52,8 @@ def test_the_ensemble_learns_a_linear_system(precision):
     assert report["holdout_mse"] < 0.01 * delta_variance
     assert 1 <= report["epochs"] <= SMALL["max_epochs"]
     assert report["updates"] == report["epochs"] * SMALL["updates_per_epoch"]
+    history = report["best_holdout_mse_by_epoch"]
+    assert len(history) == report["epochs"] and min(history) <= min(report["holdout_mse_members"])
     predicted = model.mean_step(torch.as_tensor(data.obs[:500]), torch.as_tensor(data.action[:500])).numpy()
     assert np.mean((predicted - data.next_obs[:500]) ** 2) < 0.01 * delta_variance
 

@@ -19,6 +19,8 @@ C = A + B * K
 Q = B**2 * SA**2 + SE**2
 KB, SB = 0.3, 0.6
 """An off-policy behaviour: its first step moves the state by ``A + B KB = 0.95`` times, the target's by ``C = 0.6``."""
+POOL = 1024
+"""Pairs of ``D`` per resampling draw in these tests: enough for one dimension, and a quarter of the default's time."""
 
 
 def as_tensor(x):
@@ -178,9 +180,9 @@ def test_a_target_copy_of_e_and_a_mixture_generator_keep_the_closed_form():
 def test_resampling_the_data_by_e_odds_generates_the_occupancy():
     """``sample_by=resampling``: pairs of ``D`` drawn by E's odds follow the closed-form occupancy (G unused)."""
     g = 0.5
-    idle, generator = trained_idle(g, "weighted_mle", sample_by="resampling")
+    idle, generator = trained_idle(g, "weighted_mle", sample_by="resampling", resample_pool=POOL)
     assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
-    pool = torch.cat([idle.data[0][:4096], idle.data[1][:4096]], -1)
+    pool = torch.cat([idle.data[0][:POOL], idle.data[1][:POOL]], -1)
     s_plus, _ = idle.resampled(torch.full((3000, 1), 1.5), pool, generator=generator)
     assert s_plus.mean().item() == pytest.approx(
         true_occupancy_samples(1.5, 3000, np.random.default_rng(3), g).mean(), abs=0.15
@@ -191,7 +193,7 @@ def test_clamped_inputs_keep_the_closed_form_and_ignore_values_beyond_the_clamp(
     """``input_clip`` clamps E's and G's standardised inputs: at 3 standard deviations the linear-Gaussian
     occupancy is still reached, and E gives pairs 5 and 50 standard deviations out the same odds."""
     g = 0.5
-    idle, generator = trained_idle(g, "weighted_mle", sample_by="resampling", input_clip=3.0)
+    idle, generator = trained_idle(g, "weighted_mle", sample_by="resampling", input_clip=3.0, resample_pool=POOL)
     assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
     far = torch.tensor([[5.0], [50.0]])
     with torch.no_grad():
@@ -214,6 +216,7 @@ def test_an_idle_of_future_states_alone_keeps_the_closed_form_and_takes_the_poli
         idle.generate(torch.zeros(3, 1), generator)
     data = off_policy_data(20_000, np.random.default_rng(0))
     fields = {"condition": "state_action", "clip_scale": 10.0, "sample_by": "resampling", "future": "state"}
+    fields["resample_pool"] = POOL
     idle, generator = trained_idle(g, "weighted_mle", data=data, **fields)
     for s0 in (-1.5, 1.5):
         generated, _ = idle.generate(torch.full((3000, 1), s0), generator, policy=behaviour_policy(generator))

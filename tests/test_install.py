@@ -53,8 +53,11 @@ def test_a_wheel_at_the_dependency_floors_builds_and_evaluates_from_another_fold
     env = {k: v for k, v in os.environ.items() if not k.startswith(("OFFIRL_BENCH", "MINARI", "VIRTUAL_ENV"))}
     env |= {"MINARI_DATASETS_PATH": str(tmp_path / "minari"), "OFFIRL_BENCH_CACHE": str(tmp_path / "cache")}
     assert "hopper-mixed" in run(bin_dir / "offirl-bench", "tasks", cwd=user, env=env)
-    build = run(bin_dir / "offirl-bench", "datasets", "build", "--env", "hopper", "--steps", "2000", cwd=user, env=env)
-    assert "offirl/hopper/random-v0" in build and "eval_env" not in build
+    datasets = [bin_dir / "offirl-bench", "datasets", "build", "--env", "hopper"]
+    build = run(*datasets, "--kind", "medium", "--kind", "random", "--steps", "2000", cwd=user, env=env)
+    build += run(*datasets, "--kind", "expert", "--steps", "10", cwd=user, env=env)  # the task's 10 episodes
+    assert "offirl/hopper/random-v0" in build and "offirl/hopper/expert-v0: 10 episodes" in build
+    assert "eval_env" not in build
     run(
         bin_dir / "offirl-bench",
         "eval",
