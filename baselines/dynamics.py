@@ -63,7 +63,10 @@ class DynamicsConfig:
     updates_per_epoch: int = 1000
     """Ensemble updates between holdout evaluations."""
     max_epochs: int = 100
-    """Upper bound on epochs (early stopping usually ends sooner)."""
+    """Upper bound on epochs. On Hopper's datasets it binds: no ensemble has stopped early. On hopper-medium
+    (seeds 1 and 2, ``leaderboard/diagnostics/dynamics-epochs/``) the best member's holdout MSE was 0.0144 / 0.0115
+    after 20 epochs, 0.0069 / 0.0043 after 40, 0.0027 / 0.0026 after 80 and 0.0023 / 0.0020 after 100 (52 minutes,
+    one thread beside another run)."""
     patience: int = 5
     """Epochs without a 1% holdout improvement before stopping."""
     precision: Precision = "float32"
