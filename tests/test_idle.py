@@ -20,7 +20,7 @@ Q = B**2 * SA**2 + SE**2
 KB, SB = 0.3, 0.6
 """An off-policy behaviour: its first step moves the state by ``A + B KB = 0.95`` times, the target's by ``C = 0.6``."""
 POOL = 1024
-"""Pairs of ``D`` per resampling draw in these tests: enough for one dimension, and a quarter of the default's time."""
+"""Pairs of ``D`` per resampling draw in these tests: enough for one dimension, a quarter of the default's 4096."""
 
 
 def as_tensor(x):
