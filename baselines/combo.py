@@ -107,6 +107,14 @@ class LearnerConfig:
     points with episodes ending within 50 steps on average against 10 / 13 / 11; ORIL on hopper-mixed, seed 0,
     final 12.0 against 59.7, where an episode start is already one state in 42. Not a default: it helps COMBO on
     average but collapses its best standard seed, and harms ORIL."""
+    conservative_start_rollouts: bool = True
+    """Whether the model rows of the rollouts from episode starts (``rollout_start_share``) are among the states
+    whose Q the conservative term pushes down; True: every model row is (COMBO's rule). False keeps them for the
+    critic's Bellman backups only. Why it is a field: with ``rollout_start_share=0.1`` and
+    ``rollout_start_horizon=50``, COMBO's seed 0 on hopper-medium collapsed to a policy that falls after 7 steps,
+    whose critic valued the episode start at -43 where 4.9 is realised and every action there below the data's
+    (``leaderboard/diagnostics/README.md``, ``rollout-start-share/``): at the starts the model buffer holds many
+    rows and the real rows few, so the push-down is not balanced there by any push-up."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
@@ -279,6 +287,8 @@ class ComboLearner:
         per_round = (config.rollout_batch - from_starts) * config.rollout_horizon + from_starts * self.start_horizon
         capacity = per_round * config.rollout_retain
         shapes = {"obs": (obs_dim,), "action": (act_dim,), "next_obs": (obs_dim,), "done": (), "true_reward": ()}
+        if not config.conservative_start_rollouts:
+            shapes["from_start"] = ()  # 1 on the rows of rollouts from episode starts
         self.model_buffer = RingBuffer(capacity, shapes, device)
         self.terminated = termination_fn(env_id)
         self.beta = config.beta if config.beta >= 0 else BETA_BY_ENV.get(env_family(env_id), 5.0)
@@ -348,12 +358,19 @@ class ComboLearner:
         """A round of policy rollouts in the model (from :meth:`rollout_starts` by default) into the model buffer."""
         horizon = self.config.rollout_horizon
         if starts is not None:
-            rounds = [self.simulate(starts, horizon)]
+            rows = self.simulate(starts, horizon)
+            rounds = [{**rows, "from_start": torch.zeros_like(rows["done"])}]
         elif self.start_horizon == horizon:  # one rollout over all starts: the draws of the runs made before
-            rounds = [self.simulate(torch.cat(self.rollout_starts()), horizon)]
+            uniform, from_starts = self.rollout_starts()
+            rows = self.simulate(torch.cat([uniform, from_starts]), horizon)
+            rounds = [{**rows, "from_start": (rows["rollout"] >= len(uniform)).float()}]
         else:
             uniform, from_starts = self.rollout_starts()
-            rounds = [self.simulate(uniform, horizon), self.simulate(from_starts, self.start_horizon)]
+            rows, start_rows = self.simulate(uniform, horizon), self.simulate(from_starts, self.start_horizon)
+            rounds = [
+                {**rows, "from_start": torch.zeros_like(rows["done"])},
+                {**start_rows, "from_start": torch.ones_like(start_rows["done"])},
+            ]
         for rows in rounds:
             self.model_buffer.add({k: rows[k] for k in self.model_buffer.data})
 
@@ -367,6 +384,8 @@ class ComboLearner:
         batch = {k: torch.cat([real[k], fake[k]]) for k in ("obs", "action", "next_obs", "done")}
         if "true_reward" in real:
             batch["true_reward"] = torch.cat([real["true_reward"], fake["true_reward"]])
+        if "from_start" in fake:
+            batch["from_start"] = torch.cat([torch.zeros(n_real, device=self.device), fake["from_start"]])
         batch["reward"] = reward_fn(batch)
         self._n_real = n_real
         self.updates += 1
@@ -389,7 +408,9 @@ class ComboLearner:
         return {k: v[idx] for k, v in self.real.items()}
 
     def conservative_term(self, sac: SAC, batch: dict, q: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        """``beta * (logsumexp_a Q(s_model, a) - mean Q(s, a)_data)`` per critic, summed (CQL(H))."""
+        """``beta * (logsumexp_a Q(s_model, a) - mean Q(s, a)_data)`` per critic, summed (CQL(H)); the mean over
+        model states leaves out the rows of rollouts from episode starts where the batch marks them
+        (``from_start``, under ``conservative_start_rollouts=False``)."""
         n, samples = self._n_real, self.config.cql_samples
         model_obs, model_next = batch["obs"][n:], batch["next_obs"][n:]
         m = len(model_obs)
@@ -410,10 +431,18 @@ class ComboLearner:
         )
         # importance-corrected Q, every source's samples side by side per state: (2, m, 3 * samples)
         corrected = (q_all - log_density).permute(0, 2, 1, 3).reshape(2, m, 3 * samples)
-        pushed_up = torch.logsumexp(corrected, dim=-1).mean(-1)  # cql_model_logsumexp, per critic: (2,)
+        pushed_up = self.mean_over_model_states(torch.logsumexp(corrected, dim=-1), batch)  # per critic: (2,)
         pushed_down = q[:, :n].mean(-1)  # cql_real_q: Q on the batch's real rows, per critic: (2,)
         gap = pushed_up - pushed_down
         return self.beta * gap.sum(), {"cql_gap": gap.detach().mean()}
+
+    def mean_over_model_states(self, values: torch.Tensor, batch: dict) -> torch.Tensor:
+        """The mean of ``values`` (critic, model state) over the model states the conservative term pushes down:
+        all of them, or those not marked ``from_start`` in ``batch``."""
+        if "from_start" not in batch:
+            return values.mean(-1)
+        kept = 1 - batch["from_start"][self._n_real :]
+        return (values * kept).sum(-1) / kept.sum().clamp(min=1)
 
     def state_dict(self) -> dict:
         """Everything needed to resume the learner: weights and optimisers, model buffer, generator, counter."""

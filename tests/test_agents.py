@@ -264,7 +264,10 @@ def test_rollout_start_share_starts_that_share_of_a_rounds_rollouts_at_episode_s
     assert torch.equal(uniform, all_uniform[: len(uniform)])  # the uniform draws stay as they were
 
 
-def test_rollouts_from_episode_starts_run_their_own_horizon():
+@pytest.mark.parametrize("start_horizon, start_steps", [(7, 7), (0, 2)])
+def test_rollouts_from_episode_starts_run_their_own_horizon_and_are_marked(start_horizon, start_steps):
+    """Under ``conservative_start_rollouts=False`` the model buffer marks exactly the rows of rollouts from episode
+    starts, whether they run their own horizon or share the round's."""
     import dataclasses
 
     import torch
@@ -281,18 +284,27 @@ def test_rollouts_from_episode_starts_run_their_own_horizon():
     model.step = lambda obs, action, generator: (obs, None)  # a model that stands still: no rollout terminates
     smoke = make_config(ComboConfig, "smoke").learner
     config = dataclasses.replace(
-        smoke, rollout_batch=10, rollout_horizon=2, rollout_start_share=0.2, rollout_start_horizon=7, rollout_retain=1
+        smoke,
+        rollout_batch=10,
+        rollout_horizon=2,
+        rollout_start_share=0.2,
+        rollout_start_horizon=start_horizon,
+        rollout_retain=1,
+        conservative_start_rollouts=False,
     )
     learner = synthetic_learner(config, data, model)
     learner.rollout()
     buffer = learner.model_buffer
-    assert buffer.size == buffer.capacity == 8 * 2 + 2 * 7
+    assert buffer.size == buffer.capacity == 8 * 2 + 2 * start_steps
     from_episode_starts = (buffer.data["obs"] == torch.as_tensor(data.episode_starts[0])).all(dim=1)
-    assert int(from_episode_starts.sum()) == 2 * 7
+    assert int(from_episode_starts.sum()) == 2 * start_steps
+    assert torch.equal(buffer.data["from_start"], from_episode_starts.float())
 
 
-def test_conservative_term_equals_a_plain_loop_over_states_critics_and_samples():
-    """The fused, reshaped CQL(H) term against the formula computed one state, critic and action at a time."""
+@pytest.mark.parametrize("start_rows", [(), (1, 4)])
+def test_conservative_term_equals_a_plain_loop_over_states_critics_and_samples(start_rows):
+    """The fused, reshaped CQL(H) term against the formula computed one state, critic and action at a time; model
+    rows marked as from episode starts (``conservative_start_rollouts=False``) leave the push-down's mean."""
     import math
 
     import torch
@@ -307,6 +319,10 @@ def test_conservative_term_equals_a_plain_loop_over_states_critics_and_samples()
     learner = synthetic_learner(config, data, model)
     learner._n_real, samples = 4, 3
     batch = {k: torch.as_tensor(getattr(data, k)[:10]) for k in ("obs", "action", "next_obs")}
+    if start_rows:
+        batch["from_start"] = torch.zeros(10)
+        batch["from_start"][[4 + i for i in start_rows]] = 1.0
+    kept = [i for i in range(6) if i not in start_rows]
     sac = learner.sac
     q = sac.q_values(batch["obs"], batch["action"])
     state = learner.generator.get_state()
@@ -335,7 +351,7 @@ def test_conservative_term_equals_a_plain_loop_over_states_critics_and_samples()
         pushed_down = [
             sac.q_values(batch["obs"][i : i + 1], batch["action"][i : i + 1])[critic, 0].item() for i in range(4)
         ]
-        expected += sum(pushed_up) / 6 - sum(pushed_down) / 4
+        expected += sum(pushed_up[i] for i in kept) / len(kept) - sum(pushed_down) / 4
     assert fused.item() == pytest.approx(2.0 * expected, rel=1e-4)
 
 
