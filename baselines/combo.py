@@ -227,6 +227,32 @@ class ComboConfig:
     }
 
 
+@dataclass
+class TrueRewardComboConfig(ComboConfig):
+    """The COMBO agent's config: :class:`ComboConfig` with a ``standard`` budget of its own, which adds model
+    rollouts from the episode starts of ``D`` (a tenth of each round's, 50 steps each) and leaves their rows out of
+    the conservative push-down. ORIL, TGR and CAMERON keep :class:`ComboConfig`'s: on ORIL (hopper-mixed, seed 0)
+    the start rollouts ended at 12.0 against 59.7 (``leaderboard/diagnostics/README.md``, ``rollout-start-share/``).
+
+    Why, on hopper-medium (COMBO's three seeds, standard budget otherwise; ``leaderboard/diagnostics/README.md``):
+    the standard critics overvalued the episode starts of policies that fall (Q 204-252 where 7-10 is realised),
+    because uniform 5-step rollouts start at an episode start once in about 340 states. Rollouts from the starts
+    fixed seeds 1 and 2 (95.3 / 54.8 against 10.1 / -0.3) but collapsed seed 0 (-0.4 against 57.0), whose critic
+    the push-down on the start rows held below every action's realised value. Without that push-down, seed 2
+    ended at 101.7.
+    """
+
+    BUDGETS: ClassVar[dict] = {
+        **ComboConfig.BUDGETS,
+        "standard": {
+            **ComboConfig.BUDGETS["standard"],
+            "learner.rollout_start_share": 0.1,
+            "learner.rollout_start_horizon": 50,
+            "learner.conservative_start_rollouts": False,
+        },
+    }
+
+
 def sac_config(config: LearnerConfig) -> SACConfig:
     """The SAC hyper-parameters of a COMBO learner's config."""
     return SACConfig(
@@ -603,6 +629,7 @@ class COMBO(ModelBasedAgent):
     """COMBO with the true reward: the upper bound (it sees rewards, unlike the IRL agents)."""
 
     uses_true_reward = True
+    Config = TrueRewardComboConfig
 
     def learner_reward(self) -> RewardFn:
         """The true reward (the model's reward head on model rows)."""

@@ -129,3 +129,14 @@ def test_bookkeeping_fields_do_not_make_a_row():
     overrides = ["log_every=7", "eval_every=3", "learner.lr=0.01"]
     config = make_config(resolve_agent("combo").Config, "standard", overrides)
     assert config_identity(config, "standard") == {"learner.lr": 0.01}
+
+
+def test_only_combo_rolls_out_from_the_episode_starts_in_the_standard_budget():
+    from offirl_bench.agents import resolve_agent
+
+    combo = make_config(resolve_agent("combo").Config, "standard").learner
+    assert combo.rollout_start_share == 0.1 and combo.rollout_start_horizon == 50
+    assert not combo.conservative_start_rollouts
+    for agent in ("oril", "tgr", "cameron"):
+        learner = make_config(resolve_agent(agent).Config, "standard").learner
+        assert learner.rollout_start_share == 0.0 and learner.conservative_start_rollouts
