@@ -114,7 +114,11 @@ class LearnerConfig:
     ``rollout_start_horizon=50``, COMBO's seed 0 on hopper-medium collapsed to a policy that falls after 7 steps,
     whose critic valued the episode start at -43 where 4.9 is realised and every action there below the data's
     (``leaderboard/diagnostics/README.md``, ``rollout-start-share/``): at the starts the model buffer holds many
-    rows and the real rows few, so the push-down is not balanced there by any push-up."""
+    rows and the real rows few, so the push-down is not balanced there by any push-up. Measured with
+    ``rollout_start_share=0.1 rollout_start_horizon=50`` (standard budget, from a worktree at 7ff5b44): seeds 0 and
+    2 ended at 101.4 and 101.7, every final episode 1000 steps, where with the push-down they ended at -0.4 and
+    54.8; the curves still swing (seed 0: 31.1 at 90k). Without the push-down the policy can exploit the model
+    there: seed 2's 25k checkpoint fell after 15 steps while the model kept it up 261-290 (``model_on_policy``)."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
@@ -145,7 +149,8 @@ class LearnerConfig:
 
 @dataclass
 class ComboConfig:
-    """The COMBO learner, its dynamics ensemble and the run's length (shared by COMBO, ORIL, TGR and CAMERON).
+    """The COMBO learner, its dynamics ensemble and the run's length (shared by COMBO, ORIL, TGR and CAMERON;
+    COMBO's ``standard`` budget adds the fields of :class:`TrueRewardComboConfig`).
 
     The ``standard`` budget (100k learner updates, a quarter of the real rows from ``D_E``, layer-normalised
     critics, a curve point every 5k) comes from issue 12's curves (``leaderboard/curves/README.md``,
@@ -154,8 +159,9 @@ class ComboConfig:
     and its long curve held the expert's level from 100k. One ORIL run took 41.2 minutes on 2 quiet cores. The
     old standard (20k updates, uniform real rows, plain critics) left every curve short of its level. Those figures
     are on the earlier (torch-arithmetic) datasets. On the portable ones, COMBO on hopper-medium ended at 57.0 /
-    10.1 / -0.3 over seeds 0-2 (best 104.5 / 79.0 / 37.9; ``leaderboard/results/``), swinging between neighbouring
-    curve points as the learned-cost agents do, and seed 2 alone took 49.3 minutes on 2 quiet cores. On its final
+    10.1 / -0.3 over seeds 0-2 (best 104.5 / 79.0 / 37.9; now ``leaderboard/diagnostics/combo-uniform-starts/``),
+    swinging between neighbouring curve points as the learned-cost agents do, and seed 2 alone took 49.3 minutes
+    on 2 quiet cores. On its final
     policy, which falls after 12 steps, the critics read 252-379 where the realised return is 7 to -0.65
     (``baselines.experiments.critic_on_policy``).
     """
@@ -238,8 +244,10 @@ class TrueRewardComboConfig(ComboConfig):
     the standard critics overvalued the episode starts of policies that fall (Q 204-252 where 7-10 is realised),
     because uniform 5-step rollouts start at an episode start once in about 340 states. Rollouts from the starts
     fixed seeds 1 and 2 (95.3 / 54.8 against 10.1 / -0.3) but collapsed seed 0 (-0.4 against 57.0), whose critic
-    the push-down on the start rows held below every action's realised value. Without that push-down, seed 2
-    ended at 101.7.
+    the push-down on the start rows held below every action's realised value. Without that push-down, seeds 0 and
+    2 ended at 101.4 and 101.7 (``rollout-start-share/``, relabelled into ``leaderboard/results/``); seed 1 was
+    still running when this budget was adopted. The records of the shared standard moved to
+    ``leaderboard/diagnostics/combo-uniform-starts/``.
     """
 
     BUDGETS: ClassVar[dict] = {

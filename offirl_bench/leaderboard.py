@@ -450,14 +450,29 @@ def env_scores(rows: dict, tasks: list[str]) -> dict[str, np.ndarray]:
     return {label: s for label, s in scores.items() if len(s)}
 
 
+def wrapped_label(label: str, width: int = 40) -> str:
+    """A row label broken into lines of at most about ``width`` characters at its ``+`` joins, so that a row named
+    by the many fields it changes stays inside its figure."""
+    lines, line = [], ""
+    for k, part in enumerate(label.split("+")):
+        piece = part if k == 0 else "+" + part
+        if line and len(line) + len(piece) > width:
+            lines.append(line)
+            line = piece
+        else:
+            line += piece
+    return "\n".join([*lines, line])
+
+
 def plot_box(scores: dict[str, np.ndarray], env: str, path: Path) -> None:
     """The paper's box plot: normalised scores of every run of every task of an environment, one box per row."""
     plt = _pyplot()
-    labels = list(scores)
-    fig, ax = plt.subplots(figsize=(1.2 * len(labels) + 2, 3.5))
-    ax.boxplot([scores[label] for label in labels], tick_labels=labels)
+    labels = [wrapped_label(label, 20) for label in scores]
+    longest = max(len(line) for label in labels for line in label.splitlines())
+    fig, ax = plt.subplots(figsize=(max(1.2, 0.065 * longest) * len(labels) + 2, 3.5))  # 7-point text: ~0.06 in
+    ax.boxplot(list(scores.values()), tick_labels=labels)
     ax.set(ylabel="normalised score", title=env)
-    ax.tick_params(axis="x", labelrotation=30)
+    ax.tick_params(axis="x", labelsize=7)
     fig.tight_layout()
     save_figure_atomically(fig, path)
     plt.close(fig)
@@ -474,7 +489,7 @@ def plot_aggregates(stats: dict[str, dict], path: Path) -> None:
             ax.plot([low, high], [y, y], lw=6, alpha=0.5, color="tab:blue")
             ax.plot([stats[label][key]], [y], "k|", markersize=14)
         ax.set(title=key.upper() if key == "iqm" else "Mean", xlabel="normalised score")
-    axes[0].set_yticks(range(len(labels)), labels)
+    axes[0].set_yticks(range(len(labels)), [wrapped_label(label) for label in labels], fontsize=7)
     fig.tight_layout()
     save_figure_atomically(fig, path)
     plt.close(fig)
@@ -499,7 +514,7 @@ def plot_profiles(matrices: dict[str, np.ndarray], path: Path, seed: int = 0) ->
         ylabel="fraction of runs > τ",
     )
     # one line per row, each followed by its band: label the lines, not the first artists drawn
-    ax.legend(ax.get_lines()[: len(matrices)], list(matrices), fontsize=8)
+    ax.legend(ax.get_lines()[: len(matrices)], [wrapped_label(label) for label in matrices], fontsize=7)
     fig.tight_layout()
     save_figure_atomically(fig, path)
     plt.close(fig)
@@ -524,7 +539,7 @@ def plot_ablation(rows: dict, path: Path) -> None:
                     yerr=np.std(scores),
                     color=f"C{k}",
                     alpha=0.7,
-                    label=legend_label,
+                    label=legend_label and wrapped_label(legend_label),
                 )
                 legend_label = None
                 ax.plot([t + k * width] * len(scores), scores, "k.", markersize=6)
@@ -652,14 +667,14 @@ def plot_curves(curves: dict[str, list[dict]], task: str, path: Path) -> None:
     means = []
     for k, (label, runs) in enumerate(curves.items()):
         updates, mean, low, high = curve_band(runs)
-        ax.plot(updates, mean, color=f"C{k}", label=f"{label} (n={len(runs)})")
+        ax.plot(updates, mean, color=f"C{k}", label=wrapped_label(f"{label} (n={len(runs)})"))
         ax.fill_between(updates, low, high, color=f"C{k}", alpha=0.2)
         means.append(mean)
     # the means set the axis (at least 0 to 100): a t-band over two seeds can be ten times wider than the scores
     every = np.concatenate(means)
     ax.set_ylim(min(-5.0, every.min() - 5), max(105.0, every.max() + 5))
     ax.set(xlabel="learner updates", ylabel="normalised score", title=task)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     save_figure_atomically(fig, path)
     plt.close(fig)

@@ -2,7 +2,7 @@
 
 import json
 
-from offirl_bench.leaderboard import build_leaderboard
+from offirl_bench.leaderboard import build_leaderboard, wrapped_label
 from offirl_bench.results import REQUIRED_KEYS, record_path, write_record
 from offirl_bench.tasks import get_task
 
@@ -195,3 +195,10 @@ def test_the_header_says_what_each_agents_standard_budget_sets(tmp_path):
     assert "- `standard` for bc: its defaults." in header
     combo_line = next(line for line in header.splitlines() if line.startswith("- `standard` for combo:"))
     assert "`updates=100000`" in combo_line and "`learner.expert_fraction=0.25`" in combo_line
+
+
+def test_long_row_labels_break_at_their_joins_and_short_ones_stay():
+    assert wrapped_label("combo+a=1+b=2", width=8) == "combo\n+a=1+b=2"
+    assert wrapped_label("oril+reward_form=gail") == "oril+reward_form=gail"
+    long = "combo+learner.conservative_start_rollouts=False+learner.rollout_start_share=0.1 †"
+    assert wrapped_label(long).replace("\n", "") == long and len(wrapped_label(long).splitlines()) == 3
