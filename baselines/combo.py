@@ -115,9 +115,9 @@ class LearnerConfig:
     whose critic valued the episode start at -43 where 4.9 is realised and every action there below the data's
     (``leaderboard/diagnostics/README.md``, ``rollout-start-share/``): at the starts the model buffer holds many
     rows and the real rows few, so the push-down is not balanced there by any push-up. Measured with
-    ``rollout_start_share=0.1 rollout_start_horizon=50`` (standard budget, from a worktree at 7ff5b44): seeds 0 and
-    2 ended at 101.4 and 101.7, every final episode 1000 steps, where with the push-down they ended at -0.4 and
-    54.8; the curves still swing (seed 0: 31.1 at 90k). Without the push-down the policy can exploit the model
+    ``rollout_start_share=0.1 rollout_start_horizon=50`` (standard budget, from a worktree at 7ff5b44): seeds 0 / 1
+    / 2 ended at 101.4 / 87.6 / 101.7, where with the push-down they ended at -0.4 / 95.3 / 54.8 (means 96.9
+    against 49.9); the curves still swing (seed 0: 31.1 at 90k). Without the push-down the policy can exploit the model
     there: seed 2's 25k checkpoint fell after 15 steps while the model kept it up 261-290 (``model_on_policy``)."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
@@ -245,8 +245,8 @@ class TrueRewardComboConfig(ComboConfig):
     because uniform 5-step rollouts start at an episode start once in about 340 states. Rollouts from the starts
     fixed seeds 1 and 2 (95.3 / 54.8 against 10.1 / -0.3) but collapsed seed 0 (-0.4 against 57.0), whose critic
     the push-down on the start rows held below every action's realised value. Without that push-down, seeds 0 and
-    2 ended at 101.4 and 101.7 (``rollout-start-share/``, relabelled into ``leaderboard/results/``); seed 1 was
-    still running when this budget was adopted. The records of the shared standard moved to
+    2 ended at 101.4 and 101.7 and seed 1 at 87.6 (mean 96.9; ``rollout-start-share/``, relabelled into
+    ``leaderboard/results/``). The records of the shared standard moved to
     ``leaderboard/diagnostics/combo-uniform-starts/``.
     """
 
