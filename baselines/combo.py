@@ -276,6 +276,11 @@ def sac_config(config: LearnerConfig) -> SACConfig:
     )
 
 
+def marked_from_start(rows: dict, from_start: bool) -> dict:
+    """``rows`` of a model rollout with the ``from_start`` mark (1 on every row or on none)."""
+    return {**rows, "from_start": torch.full_like(rows["done"], float(from_start))}
+
+
 class ComboLearner:
     """SAC on mixed real and model batches with COMBO's conservative critic term."""
 
@@ -392,18 +397,16 @@ class ComboLearner:
         """A round of policy rollouts in the model (from :meth:`rollout_starts` by default) into the model buffer."""
         horizon = self.config.rollout_horizon
         if starts is not None:
-            rows = self.simulate(starts, horizon)
-            rounds = [{**rows, "from_start": torch.zeros_like(rows["done"])}]
+            rounds = [marked_from_start(self.simulate(starts, horizon), False)]
         elif self.start_horizon == horizon:  # one rollout over all starts: the draws of the runs made before
             uniform, from_starts = self.rollout_starts()
             rows = self.simulate(torch.cat([uniform, from_starts]), horizon)
             rounds = [{**rows, "from_start": (rows["rollout"] >= len(uniform)).float()}]
         else:
             uniform, from_starts = self.rollout_starts()
-            rows, start_rows = self.simulate(uniform, horizon), self.simulate(from_starts, self.start_horizon)
             rounds = [
-                {**rows, "from_start": torch.zeros_like(rows["done"])},
-                {**start_rows, "from_start": torch.ones_like(start_rows["done"])},
+                marked_from_start(self.simulate(uniform, horizon), False),
+                marked_from_start(self.simulate(from_starts, self.start_horizon), True),
             ]
         for rows in rounds:
             self.model_buffer.add({k: rows[k] for k in self.model_buffer.data})

@@ -297,6 +297,7 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
     lines += _ablation_section(rows, figures)
     lines += _curves_section(rows, figures)
     lines += _skipped_section(skipped, results_dir)
+    remove_stale_figures(figures, lines)
     if skipped:
         print(
             f"offirl-bench: {len(skipped)} files under {results_dir} were not used; the Skipped section of "
@@ -304,6 +305,21 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
             file=sys.stderr,
         )
     return write_file_atomically(Path(out_dir) / "LEADERBOARD.md", "\n".join(lines) + "\n")
+
+
+OWN_FIGURES = ("box-*.png", "aggregate.png", "profiles.png", "ablation*.png", "curve-*.png")
+
+
+def remove_stale_figures(figures: Path, lines: list[str]) -> list[Path]:
+    """Delete the figures under ``figures`` with the leaderboard's own names (:data:`OWN_FIGURES`) that ``lines``
+    no longer show (a task or row that left the results); returns them. Other files there are kept."""
+    shown = "\n".join(lines)
+    stale = sorted(
+        {path for pattern in OWN_FIGURES for path in figures.glob(pattern) if f"(figures/{path.name})" not in shown}
+    )
+    for path in stale:
+        path.unlink()
+    return stale
 
 
 def _skipped_section(skipped: list, results_dir: Path) -> list[str]:

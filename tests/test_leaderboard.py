@@ -202,3 +202,18 @@ def test_long_row_labels_break_at_their_joins_and_short_ones_stay():
     assert wrapped_label("oril+reward_form=gail") == "oril+reward_form=gail"
     long = "combo+learner.conservative_start_rollouts=False+learner.rollout_start_share=0.1 †"
     assert wrapped_label(long).replace("\n", "") == long and len(wrapped_label(long).splitlines()) == 3
+
+
+def test_figures_of_tasks_that_left_the_results_are_removed_and_other_files_kept(tmp_path):
+    results, board = tmp_path / "results", tmp_path / "board"
+    curve = [{"updates": 10, "normalized_score": 5.0}, {"updates": 20, "normalized_score": 9.0}]
+    write_run(results, "combo", "hopper-medium", 0, 9.0, uses_true_reward=True, curve=curve)
+    write_run(results, "combo", "hopper-mixed", 0, 9.0, uses_true_reward=True, curve=curve)
+    build_leaderboard(results, board)
+    assert (board / "figures" / "curve-hopper-mixed.png").exists()
+    (board / "figures" / "my-notes.png").write_bytes(b"a user's own file")
+    (results / "hopper-mixed" / "combo" / "seed-0.json").unlink()
+    text = build_leaderboard(results, board).read_text()
+    assert not (board / "figures" / "curve-hopper-mixed.png").exists()
+    assert (board / "figures" / "curve-hopper-medium.png").exists() and "curve-hopper-medium.png" in text
+    assert (board / "figures" / "my-notes.png").read_bytes() == b"a user's own file"
