@@ -246,8 +246,8 @@ class TrueRewardComboConfig(ComboConfig):
     fixed seeds 1 and 2 (95.3 / 54.8 against 10.1 / -0.3) but collapsed seed 0 (-0.4 against 57.0), whose critic
     the push-down on the start rows held below every action's realised value. Without that push-down, seeds 0 and
     2 ended at 101.4 and 101.7 and seed 1 at 87.6 (mean 96.9; ``rollout-start-share/``, relabelled into
-    ``leaderboard/results/``), and a fresh seed 3, run after the fields were chosen, at 85.9. The records of the
-    shared standard moved to ``leaderboard/diagnostics/combo-uniform-starts/``.
+    ``leaderboard/results/``), and fresh seeds 3 and 4, run after the fields were chosen, at 85.9 and 36.1. The
+    records of the shared standard moved to ``leaderboard/diagnostics/combo-uniform-starts/``.
     """
 
     BUDGETS: ClassVar[dict] = {
