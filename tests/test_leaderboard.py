@@ -204,7 +204,7 @@ def test_long_row_labels_break_at_their_joins_and_short_ones_stay():
     assert wrapped_label(long).replace("\n", "") == long and len(wrapped_label(long).splitlines()) == 3
 
 
-def test_figures_of_tasks_that_left_the_results_are_removed_and_other_files_kept(tmp_path):
+def test_figures_of_tasks_that_left_the_results_are_removed_and_other_files_kept(tmp_path, capsys):
     results, board = tmp_path / "results", tmp_path / "board"
     curve = [{"updates": 10, "normalized_score": 5.0}, {"updates": 20, "normalized_score": 9.0}]
     write_run(results, "combo", "hopper-medium", 0, 9.0, uses_true_reward=True, curve=curve)
@@ -214,6 +214,7 @@ def test_figures_of_tasks_that_left_the_results_are_removed_and_other_files_kept
     (board / "figures" / "my-notes.png").write_bytes(b"a user's own file")
     (results / "hopper-mixed" / "combo" / "seed-0.json").unlink()
     text = build_leaderboard(results, board).read_text()
+    assert "removed 1 figures the leaderboard no longer shows: curve-hopper-mixed.png" in capsys.readouterr().err
     assert not (board / "figures" / "curve-hopper-mixed.png").exists()
     assert (board / "figures" / "curve-hopper-medium.png").exists() and "curve-hopper-medium.png" in text
     assert (board / "figures" / "my-notes.png").read_bytes() == b"a user's own file"
