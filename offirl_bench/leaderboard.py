@@ -608,7 +608,45 @@ def _curves_section(rows: dict, figures: Path) -> list[str]:
             cells.append(f"{np.mean(best):.1f} ± {np.std(best):.1f} (n={len(best)})" if best else "–")
         if any(cell != "–" for cell in cells):
             lines.append(f"| {row_name(label, rows[label])} | " + " | ".join(cells) + " |")
-    return lines + [""] + _offline_selection_section(with_curves, tasks)
+    return lines + [""] + _stability_section(with_curves, tasks) + _offline_selection_section(with_curves, tasks)
+
+
+LATE_POINTS = 5
+
+
+def _stability_section(with_curves: dict, tasks: list[str]) -> list[str]:
+    table = curve_stability_table(with_curves, tasks)
+    if not table:
+        return []
+    return [
+        "### How settled the curves are",
+        "",
+        f"Per row and task, the mean over seeds of: the mean score of each run's last {LATE_POINTS} curve points "
+        "(a less noisy late estimate than the final policy alone), and the mean absolute change of the score "
+        "between neighbouring points over the run's second half (how far the policy swings between two "
+        "evaluations; a settled curve is near 0).",
+        "",
+        *table,
+        "",
+    ]
+
+
+def curve_stability_table(with_curves: dict, tasks: list[str]) -> list[str]:
+    """Markdown: per row and task, the mean ± std over seeds of each run's mean score over its last
+    :data:`LATE_POINTS` curve points, and the mean over seeds of its mean absolute score change between
+    neighbouring points in the run's second half; only runs with at least 4 points."""
+    lines = [f"| agent | task | last {LATE_POINTS} points | swing | seeds |", "|---|---|---|---|---|"]
+    for label, by_task in with_curves.items():
+        for task in tasks:
+            scores = [[p["normalized_score"] for p in r["curve"]] for r in by_task.get(task, [])]
+            scores = [s for s in scores if len(s) >= 4]
+            if not scores:
+                continue
+            late = [np.mean(s[-LATE_POINTS:]) for s in scores]
+            swing = [np.mean(np.abs(np.diff(s[len(s) // 2 :]))) for s in scores]
+            cells = [f"{np.mean(late):.1f} ± {np.std(late):.1f}", f"{np.mean(swing):.1f}", str(len(scores))]
+            lines.append(f"| {row_name(label, by_task)} | {task} | " + " | ".join(cells) + " |")
+    return lines if len(lines) > 2 else []
 
 
 def _offline_selection_section(with_curves: dict, tasks: list[str]) -> list[str]:

@@ -137,6 +137,19 @@ def test_the_offline_pick_is_the_point_with_the_highest_model_value(tmp_path):
     assert "| combo † | hopper-medium | 30.0 ± 0.0 | 0.800 | – | – | 1 |" in offline
 
 
+def test_the_settled_table_gives_the_last_five_points_and_the_swing_over_the_second_half(tmp_path):
+    results = tmp_path / "results"
+    for seed in range(2):
+        scores = [0.0, 10.0, 50.0, 30.0, 40.0, 20.0]
+        curve = [{"updates": 10 * (k + 1), "normalized_score": s + 10 * seed} for k, s in enumerate(scores)]
+        write_run(results, "oril", "hopper-mixed", seed, 20.0, curve=curve)
+    short = [{"updates": u, "normalized_score": 1.0} for u in (10, 20, 30)]
+    write_run(results, "tgr", "hopper-mixed", 0, 1.0, curve=short)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    settled = text[text.index("### How settled") :]
+    assert "| oril | hopper-mixed | 35.0 ± 5.0 | 15.0 | 2 |" in settled and "| tgr |" not in settled
+
+
 def test_early_falls_count_the_seeds_whose_final_episodes_mostly_end_within_50_steps(tmp_path):
     results = tmp_path / "results"
     for seed, lengths in enumerate(([20, 30, 1000], [1000, 1000, 49], [1000, 1000, 1000])):
