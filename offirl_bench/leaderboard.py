@@ -614,21 +614,20 @@ def _curves_section(rows: dict, figures: Path) -> list[str]:
 LATE_POINTS = 5
 
 
+def _titled_table(title: str, intro: str, table: list[str]) -> list[str]:
+    """A third-level section (title, one paragraph, the table), or nothing when there is no table."""
+    return [f"### {title}", "", intro, "", *table, ""] if table else []
+
+
 def _stability_section(with_curves: dict, tasks: list[str]) -> list[str]:
-    table = curve_stability_table(with_curves, tasks)
-    if not table:
-        return []
-    return [
-        "### How settled the curves are",
-        "",
+    return _titled_table(
+        "How settled the curves are",
         f"Per row and task, the mean over seeds of: the mean score of each run's last {LATE_POINTS} curve points "
         "(a less noisy late estimate than the final policy alone), and the mean absolute change of the score "
         "between neighbouring points over the run's second half (how far the policy swings between two "
         "evaluations; a settled curve is near 0).",
-        "",
-        *table,
-        "",
-    ]
+        curve_stability_table(with_curves, tasks),
+    )
 
 
 def curve_stability_table(with_curves: dict, tasks: list[str]) -> list[str]:
@@ -650,21 +649,15 @@ def curve_stability_table(with_curves: dict, tasks: list[str]) -> list[str]:
 
 
 def _offline_selection_section(with_curves: dict, tasks: list[str]) -> list[str]:
-    table = offline_selection_table(with_curves, tasks)
-    if not table:
-        return []
-    return [
-        "### Policy chosen offline (by the run's own model)",
-        "",
+    return _titled_table(
+        "Policy chosen offline (by the run's own model)",
         "The curve point whose policy has the highest `model_value` (its discounted return under the agent's own "
         "reward in the run's learned model, from the data's episode starts; no simulator), and how each offline "
         "signal ranks a run's points against their score (Spearman over the points, mean over seeds; `mean_cost` "
         "is the learned cost on the simulator's visited states, for comparison). Only runs whose curves carry "
         "the estimates.",
-        "",
-        *table,
-        "",
-    ]
+        offline_selection_table(with_curves, tasks),
+    )
 
 
 def offline_selection_table(with_curves: dict, tasks: list[str]) -> list[str]:
