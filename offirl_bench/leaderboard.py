@@ -300,7 +300,7 @@ def build_leaderboard(results_dir: Path, out_dir: Path) -> Path:
     removed = remove_stale_figures(figures, lines)
     if removed:
         names = ", ".join(path.name for path in removed)
-        print(f"offirl-bench: removed {len(removed)} figures the leaderboard no longer shows: {names}", file=sys.stderr)
+        print(f"offirl-bench: removed what the leaderboard no longer shows: {names}", file=sys.stderr)
     if skipped:
         print(
             f"offirl-bench: {len(skipped)} files under {results_dir} were not used; the Skipped section of "

@@ -227,7 +227,7 @@ def test_figures_of_tasks_that_left_the_results_are_removed_and_other_files_kept
     (board / "figures" / "my-notes.png").write_bytes(b"a user's own file")
     (results / "hopper-mixed" / "combo" / "seed-0.json").unlink()
     text = build_leaderboard(results, board).read_text()
-    assert "removed 1 figures the leaderboard no longer shows: curve-hopper-mixed.png" in capsys.readouterr().err
+    assert "removed what the leaderboard no longer shows: curve-hopper-mixed.png" in capsys.readouterr().err
     assert not (board / "figures" / "curve-hopper-mixed.png").exists()
     assert (board / "figures" / "curve-hopper-medium.png").exists() and "curve-hopper-medium.png" in text
     assert (board / "figures" / "my-notes.png").read_bytes() == b"a user's own file"
