@@ -156,6 +156,12 @@ def row_name(label: str, runs_by_task: dict[str, list[dict]]) -> str:
     return f"{label} {TRUE_REWARD_MARK}" if uses_reward else label
 
 
+def mean_and_spread(values: list[float], with_count: bool = True) -> str:
+    """``mean ± std`` of seeds' scores, and ``(n=k)`` if asked; a single seed has no spread, so it shows none."""
+    text = f"{np.mean(values):.1f}" if len(values) == 1 else f"{np.mean(values):.1f} ± {np.std(values):.1f}"
+    return f"{text} (n={len(values)})" if with_count else text
+
+
 def task_table(rows: dict, tasks: list[str]) -> list[str]:
     """Markdown: one line per row label, one column per task (mean ± std, seeds)."""
     lines = ["| agent | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
@@ -163,7 +169,7 @@ def task_table(rows: dict, tasks: list[str]) -> list[str]:
         cells = []
         for task in tasks:
             scores = [r["final"]["normalized_score"] for r in runs_by_task.get(task, [])]
-            cells.append(f"{np.mean(scores):.1f} ± {np.std(scores):.1f} (n={len(scores)})" if scores else "–")
+            cells.append(mean_and_spread(scores) if scores else "–")
         lines.append(f"| {row_name(label, runs_by_task)} | " + " | ".join(cells) + " |")
     return lines
 
@@ -218,11 +224,14 @@ def aggregate_table(stats: dict[str, dict], rows: dict) -> list[str]:
     """Markdown: IQM and mean with their intervals."""
     lines = ["| agent | IQM [95% CI] | mean [95% CI] | tasks | runs per task |", "|---|---|---|---|---|"]
     for label, s in stats.items():
-        lines.append(
-            f"| {row_name(label, rows[label])} | {s['iqm']:.1f} [{s['iqm_ci'][0]:.1f}, {s['iqm_ci'][1]:.1f}] "
-            f"| {s['mean']:.1f} [{s['mean_ci'][0]:.1f}, {s['mean_ci'][1]:.1f}] | {s['tasks']} | {s['runs']} |"
-        )
+        iqm, mean = _with_interval(s["iqm"], s["iqm_ci"], s["runs"]), _with_interval(s["mean"], s["mean_ci"], s["runs"])
+        lines.append(f"| {row_name(label, rows[label])} | {iqm} | {mean} | {s['tasks']} | {s['runs']} |")
     return lines
+
+
+def _with_interval(value: float, interval: tuple, runs: int) -> str:
+    """``value [low, high]``; one run per task leaves the bootstrap nothing to resample, so no interval."""
+    return f"{value:.1f} [{interval[0]:.1f}, {interval[1]:.1f}]" if runs > 1 else f"{value:.1f} [one run]"
 
 
 def tasks_by_env(records: list[dict]) -> dict[str, list[str]]:
@@ -605,7 +614,7 @@ def _curves_section(rows: dict, figures: Path) -> list[str]:
         cells = []
         for task in tasks:
             best = [r["best"]["normalized_score"] for r in by_task.get(task, []) if r.get("best")]
-            cells.append(f"{np.mean(best):.1f} ± {np.std(best):.1f} (n={len(best)})" if best else "–")
+            cells.append(mean_and_spread(best) if best else "–")
         if any(cell != "–" for cell in cells):
             lines.append(f"| {row_name(label, rows[label])} | " + " | ".join(cells) + " |")
     return lines + [""] + _stability_section(with_curves, tasks) + _offline_selection_section(with_curves, tasks)
@@ -643,7 +652,7 @@ def curve_stability_table(with_curves: dict, tasks: list[str]) -> list[str]:
                 continue
             late = [np.mean(s[-LATE_POINTS:]) for s in scores]
             swing = [np.mean(np.abs(np.diff(s[len(s) // 2 :]))) for s in scores]
-            cells = [f"{np.mean(late):.1f} ± {np.std(late):.1f}", f"{np.mean(swing):.1f}", str(len(scores))]
+            cells = [mean_and_spread(late, with_count=False), f"{np.mean(swing):.1f}", str(len(scores))]
             lines.append(f"| {row_name(label, by_task)} | {task} | " + " | ".join(cells) + " |")
     return lines if len(lines) > 2 else []
 
@@ -676,7 +685,7 @@ def offline_selection_table(with_curves: dict, tasks: list[str]) -> list[str]:
                 _mean_or_dash([score_rank_correlation(curve, key, sign) for curve in curves])
                 for key, sign in (("model_value", 1), ("model_cost", -1), ("mean_cost", -1))
             ]
-            cells = [f"{np.mean(picks):.1f} ± {np.std(picks):.1f}", *ranks, str(len(curves))]
+            cells = [mean_and_spread(picks, with_count=False), *ranks, str(len(curves))]
             lines.append(f"| {row_name(label, by_task)} | {task} | " + " | ".join(cells) + " |")
     return lines if len(lines) > 2 else []
 

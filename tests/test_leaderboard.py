@@ -2,7 +2,7 @@
 
 import json
 
-from offirl_bench.leaderboard import build_leaderboard, wrapped_label
+from offirl_bench.leaderboard import build_leaderboard, mean_and_spread, wrapped_label
 from offirl_bench.results import REQUIRED_KEYS, record_path, write_record
 from offirl_bench.tasks import get_task
 
@@ -59,7 +59,14 @@ def test_files_that_are_not_records_are_skipped(tmp_path):
     (results / "hopper-mixed" / "bc" / "seed-1.json").write_text("{not json")
     (results / "hopper-mixed" / "bc" / "seed-2.json").write_text(json.dumps({"agent": "bc"}))
     text = build_leaderboard(results, tmp_path / "board").read_text()
-    assert "from 1 run records" in text and "80.0 ± 0.0 (n=1)" in text
+    assert "from 1 run records" in text and "80.0 (n=1)" in text
+    assert "| bc | 80.0 [one run] | 80.0 [one run] | 1 | 1 |" in text
+
+
+def test_a_row_shows_its_seeds_spread_and_a_single_seed_shows_none():
+    assert mean_and_spread([10.0, 20.0]) == "15.0 ± 5.0 (n=2)"
+    assert mean_and_spread([10.0]) == "10.0 (n=1)"
+    assert mean_and_spread([10.0, 20.0], with_count=False) == "15.0 ± 5.0"
 
 
 def test_intervals_are_the_same_on_every_regeneration(tmp_path):
@@ -94,7 +101,7 @@ def test_runs_whose_configs_differ_are_never_averaged_under_one_row(tmp_path):
     write_run(results, "oril", "hopper-mixed", 2, 90.0, config={"updates": 80000, "lr": 3e-4, "new_field": 1})
     text = build_leaderboard(results, tmp_path / "board").read_text()
     assert "| oril [config 1] | 20.0 ± 10.0 (n=2) |" in text
-    assert "| oril [config 2] | 90.0 ± 0.0 (n=1) |" in text
+    assert "| oril [config 2] | 90.0 (n=1) |" in text
 
 
 def test_a_field_moved_into_a_nested_config_makes_a_row_of_its_own(tmp_path):
@@ -103,7 +110,7 @@ def test_a_field_moved_into_a_nested_config_makes_a_row_of_its_own(tmp_path):
     write_run(results, "combo", "hopper-medium", 1, 30.0, config={"updates": 20000, "learner": {"lr": 3e-4}})
     write_run(results, "combo", "hopper-medium", 2, 50.0, config={"updates": 20000, "learner": {"lr": 3e-4, "x": 1}})
     text = build_leaderboard(results, tmp_path / "board").read_text()
-    assert "| combo [config 1] | 10.0 ± 0.0 (n=1) |" in text
+    assert "| combo [config 1] | 10.0 (n=1) |" in text
     assert "| combo [config 2] | 40.0 ± 10.0 (n=2) |" in text
 
 
@@ -134,7 +141,7 @@ def test_the_offline_pick_is_the_point_with_the_highest_model_value(tmp_path):
     text = build_leaderboard(results, tmp_path / "board").read_text()
     offline = text[text.index("### Policy chosen offline") :]
     assert "| oril | hopper-mixed | 30.5 ± 0.5 | 0.800 | 1.000 | 1.000 | 2 |" in offline and "| tgr |" not in offline
-    assert "| combo † | hopper-medium | 30.0 ± 0.0 | 0.800 | – | – | 1 |" in offline
+    assert "| combo † | hopper-medium | 30.0 | 0.800 | – | – | 1 |" in offline
 
 
 def test_the_settled_table_gives_the_last_five_points_and_the_swing_over_the_second_half(tmp_path):
@@ -184,7 +191,7 @@ def test_the_leaderboard_checks_every_record_and_says_what_it_skipped(tmp_path):
     mismatched |= {"label": "reduced", "datasets": {"offirl/hopper/random-v0": {"matches_manifest": False}}}
     write_record(record_path(results, "hopper-mixed", "reduced", 0), mismatched)
     text = build_leaderboard(results, tmp_path / "board").read_text()
-    assert "| bc | 80.0 ± 0.0 (n=1) |" in text and "| x_y_z |" in text
+    assert "| bc | 80.0 (n=1) |" in text and "| x_y_z |" in text
     skipped = text[text.index("## Skipped") :]
     for name, why in [
         ("string-reward", "uses_true_reward"),
