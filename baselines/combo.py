@@ -60,7 +60,10 @@ class LearnerConfig:
     compile_critics: bool = False
     """``torch.compile`` the critics' forward pass (inductor fuses the layer norm and activations around the
     matrix products, which take most of an update's time in small kernels); on in the standard budget. It changes
-    no result beyond the order of floating-point sums (as a thread count does). Where no compiler is there (a C++
+    no result beyond the order of floating-point sums (as a thread count does), but over a run that order is
+    enough to move a score: ORIL's seed 0 on hopper-mixed ended at 59.7 with eager critics and at 41.0 with
+    compiled ones, while a rerun with eager critics repeats the eager record's first 1500 updates bit for bit
+    (``leaderboard/diagnostics/README.md``, "policy-average"). Where no compiler is there (a C++
     compiler on the CPU, Triton on CUDA), it warns once and the critics run eagerly. Measured: 1.23x the
     learner's updates per second (median ratio over 12 interleaved blocks of 15 standard updates, one thread,
     beside two runs; the ratios spread 0.99-1.82; issue 12's note of session 17); the first updates wait 20-30 s
