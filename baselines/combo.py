@@ -125,7 +125,10 @@ class LearnerConfig:
     ``rollout_start_share=0.1 rollout_start_horizon=50`` (standard budget, from a worktree at 7ff5b44): seeds 0 / 1
     / 2 ended at 101.4 / 87.6 / 101.7, where with the push-down they ended at -0.4 / 95.3 / 54.8 (means 96.9
     against 49.9); the curves still swing (seed 0: 31.1 at 90k). Without the push-down the policy can exploit the model
-    there: seed 2's 25k checkpoint fell after 15 steps while the model kept it up 261-290 (``model_on_policy``)."""
+    there: seed 2's 25k checkpoint fell after 15 steps while the model kept it up 261-290 (``model_on_policy``).
+    On the learned costs (hopper-mixed, seed 0, the same three fields, from a worktree at 02a7bbe) it did not lift
+    the run: ORIL ended at 30.9 (standard 59.7; curve mean 36.2 against 28.5), TGR at 96.4 (standard 19.6; curve
+    mean 33.9 against 37.3, with every episode ending within 22 steps from 25k to 45k), one seed each."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
