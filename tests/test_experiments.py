@@ -66,3 +66,22 @@ def test_the_model_probe_names_the_hopper_check_a_state_fails():
     low, tilted, wild = healthy.clone(), healthy.clone(), healthy.clone()
     low[0], tilted[1], wild[5] = 0.6, 0.25, 150.0
     assert hopper_failed_check(torch.stack([healthy, low, tilted, wild])) == ["", "height", "angle", "range"]
+
+
+def test_model_reward_probe_sets_the_models_reward_beside_the_simulators_on_the_policys_play(
+    tiny_suite, tmp_path, capsys
+):
+    from baselines.experiments.critic_on_policy import agent_from_checkpoint, play_episode
+    from baselines.experiments.model_reward_on_policy import main as reward_probe
+    from offirl_bench.tasks import get_task
+
+    args = ("eval", "--agent", "combo", "--task", "hopper-medium", "--budget", "smoke", "--out", str(tmp_path))
+    assert main(list(args)) == 0
+    (run_dir,) = (tmp_path / "hopper-medium").glob("combo@smoke*/seed-0")
+    reward_probe(run_dir / "checkpoint.pt", "combo", "hopper-medium", 0, [], episodes=1, budget="smoke")
+    printed = capsys.readouterr().out
+    assert "ensemble: from the cache" in printed and printed.count("episode seed 1000000") == 1
+    agent = agent_from_checkpoint(run_dir / "checkpoint.pt", "combo", get_task("hopper-medium"), [], "smoke")
+    episode = play_episode(agent, make_env("Hopper-v5"), 1_000_000)
+    line = next(line for line in printed.splitlines() if line.startswith("episode seed 1000000"))
+    assert f"true reward per step {episode['env_reward'].mean():.3f}," in line
