@@ -163,15 +163,21 @@ def fmt(values: list[float]) -> str:
     return ", ".join(f"{v:.3f}" for v in values)
 
 
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def checkpoint_parser(description: str) -> argparse.ArgumentParser:
+    """The command line of a probe that plays a run checkpoint's policy against the run's own ensemble."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("checkpoint", type=Path, help="a run's checkpoint.pt")
     parser.add_argument("--agent", required=True, help="the agent of the checkpoint")
     parser.add_argument("--task", required=True, help="the task of the checkpoint")
     parser.add_argument("--seed", type=int, required=True, help="the run's seed (its ensemble's)")
     parser.add_argument("--budget", default="standard", help="the budget the checkpoint's run used")
     parser.add_argument("--set", nargs="+", default=[], dest="overrides", help="fields the checkpoint's run set")
-    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--episodes", type=int, default=3, help="protocol episodes to play")
+    return parser
+
+
+if __name__ == "__main__":
+    parser = checkpoint_parser(__doc__.splitlines()[0])
     parser.add_argument("--draws", type=int, default=20, help="sampled model steps per real step, and rollouts")
     args = parser.parse_args()
     main(args.checkpoint, args.agent, args.task, args.seed, args.overrides, args.episodes, args.draws, args.budget)

@@ -12,7 +12,6 @@ components within 0.05 of the bounds. The ensemble is the run's own, read from t
 leaderboard/diagnostics/README.md ("ant-mixed").
 """
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ import torch
 
 from baselines.dynamics import cached_dynamics
 from baselines.experiments.critic_on_policy import agent_from_checkpoint, play_episode
+from baselines.experiments.model_on_policy import checkpoint_parser
 from offirl_bench.agents import uses_true_reward
 from offirl_bench.data import load_offline_data
 from offirl_bench.envs import make_env
@@ -66,13 +66,5 @@ def main(checkpoint: Path, agent_name: str, task_id: str, seed: int, overrides, 
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("checkpoint", type=Path, help="a run's checkpoint.pt")
-    parser.add_argument("--agent", required=True, help="the agent of the checkpoint")
-    parser.add_argument("--task", required=True, help="the task of the checkpoint")
-    parser.add_argument("--seed", type=int, required=True, help="the run's seed (its ensemble's)")
-    parser.add_argument("--budget", default="standard", help="the budget the checkpoint's run used")
-    parser.add_argument("--set", nargs="+", default=[], dest="overrides", help="fields the checkpoint's run set")
-    parser.add_argument("--episodes", type=int, default=3)
-    args = parser.parse_args()
+    args = checkpoint_parser(__doc__.splitlines()[0]).parse_args()
     main(args.checkpoint, args.agent, args.task, args.seed, args.overrides, args.episodes, args.budget)
