@@ -147,6 +147,14 @@ class DynamicsEnsemble(nn.Module):
         mean, _ = self(obs, action)
         return obs + mean[self.elite_index, :, : self.obs_dim].mean(0)
 
+    @torch.no_grad()
+    def mean_reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The elites' mean prediction of the reward, shape ``(batch,)``; only for an ensemble that predicts one."""
+        if not self.with_reward:
+            raise ValueError("this ensemble predicts no reward (with_reward=False)")
+        mean, _ = self(obs, action)
+        return mean[self.elite_index, :, self.obs_dim].mean(0)
+
 
 def _targets(data: Transitions, with_reward: bool) -> np.ndarray:
     delta = data.next_obs - data.obs

@@ -28,16 +28,9 @@ from offirl_bench.tasks import get_task
 DATA_ROWS = 5000
 
 
-@torch.no_grad()
-def predicted_reward(model, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
-    """The elites' mean predicted reward of each ``(obs, action)`` row."""
-    mean, _ = model(torch.as_tensor(obs), torch.as_tensor(action))
-    return mean[model.elite_index, :, model.obs_dim].mean(0).numpy()
-
-
 def compare(model, obs: np.ndarray, action: np.ndarray, reward: np.ndarray) -> str:
     """True against predicted reward per step on the rows, and how hard their actions push the bounds."""
-    predicted = predicted_reward(model, obs, action)
+    predicted = model.mean_reward(torch.as_tensor(obs), torch.as_tensor(action)).numpy()
     return (
         f"true reward per step {reward.mean():.3f}, the model's {predicted.mean():.3f} "
         f"(correlation {np.corrcoef(predicted, reward)[0, 1]:.3f}); mean |a| {np.abs(action).mean():.3f}, "
