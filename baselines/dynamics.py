@@ -5,7 +5,8 @@ layer; trained by Gaussian negative log-likelihood on ``(s, a) -> (s' - s[, r])`
 with standardised inputs, log-variance soft-clamped between learnable bounds,
 weight decay rising by layer, a holdout split, early stopping when no member
 improves by 1% for 5 epochs, and the 5 members with the lowest holdout error
-kept as elites. A trained ensemble is cached by (data, seed, config).
+kept as elites (``holdout_score`` says which error). A trained ensemble is
+cached by (data, seed, config).
 
 ``precision="bfloat16"`` runs the square hidden-to-hidden layers under
 bfloat16 autocast (AMX or tensor cores do those products several times
@@ -37,6 +38,11 @@ from offirl_bench.results import save_torch_atomically
 WEIGHT_DECAYS = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
 Precision = Literal["float32", "bfloat16"]
 PRECISIONS = get_args(Precision)
+HoldoutScore = Literal["mean", "state_and_reward"]
+HOLDOUT_SCORES = get_args(HoldoutScore)
+KEYLESS_DEFAULTS = {"precision": "float32", "holdout_score": "mean"}
+"""Fields added after ensembles were cached, left out of the cache key at these values so those ensembles keep
+their keys."""
 CACHE_VERSION = 2
 """Part of every cache key; raised when the same key would train a different ensemble (2: weights drawn from the
 ensemble's own generator instead of the global RNG)."""
@@ -71,6 +77,14 @@ class DynamicsConfig:
     """Epochs without a 1% holdout improvement before stopping."""
     precision: Precision = "float32"
     """``float32``, or ``bfloat16`` for the hidden-to-hidden layers (faster on CPUs with AMX and on GPUs)."""
+    holdout_score: HoldoutScore = "mean"
+    """The holdout error that the early stop and the choice of elites read: ``mean``, each member's mean squared
+    error over all its outputs (MOPO's); or ``state_and_reward``, the state outputs' mean plus the reward's own, so
+    that a reward head weighs as much as the whole state (the same as ``mean`` without a reward head). Why it exists:
+    on ant-mixed (COMBO seed 0), the 14 joint-velocity deltas make 96% of the mean's sum and their error stays at
+    0.90-0.94 of their variance, so the mean fell 1.7% from the early stop at 9 epochs to 30 epochs, while the
+    reward's own error fell 58% (1.66 to 0.70, against a variance of 2.17) and its correlation with the true reward
+    on ``D`` rose from 0.51 to 0.88 (``leaderboard/diagnostics/README.md``, ``ant-mixed``)."""
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
@@ -84,6 +98,10 @@ class DynamicsConfig:
     def __post_init__(self):
         if self.precision not in PRECISIONS:
             raise ValueError(f"dynamics precision must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
+        if self.holdout_score not in HOLDOUT_SCORES:
+            raise ValueError(
+                f"dynamics holdout_score must be one of {', '.join(HOLDOUT_SCORES)}, not {self.holdout_score!r}"
+            )
 
 
 class DynamicsEnsemble(nn.Module):
@@ -189,7 +207,7 @@ def train_dynamics(
             descend(optimiser, loss)
             if progress is not None:
                 progress.update(1)
-        errors = holdout_mse(model, obs[holdout], action[holdout], target[holdout])
+        errors = holdout_error(model, obs[holdout], action[holdout], target[holdout], config.holdout_score)
         history.append(float(errors.min()))
         improved = errors < best * 0.99
         if improved.any():
@@ -200,23 +218,29 @@ def train_dynamics(
             stale += 1
     model.load_state_dict(best_state)
     model.elite_index.copy_(torch.argsort(best)[: config.elites])
+    mse = holdout_error(model, obs[holdout], action[holdout], target[holdout], "mean")
     report = {
-        "holdout_mse": float(best[model.elite_index].mean()),
-        "holdout_mse_members": best.tolist(),
+        "holdout_mse": float(mse[model.elite_index].mean()),
+        "holdout_mse_members": mse.tolist(),
+        "holdout_score": config.holdout_score,
         "epochs": epochs,
         "updates": epochs * config.updates_per_epoch,
         "train_s": time.perf_counter() - started,
         "early_stopped": stale >= config.patience,
-        "best_holdout_mse_by_epoch": history,
+        "best_holdout_mse_by_epoch": history,  # of the holdout score
     }
     return model, report
 
 
 @torch.no_grad()
-def holdout_mse(model: DynamicsEnsemble, obs, action, target) -> torch.Tensor:
-    """Each member's mean squared error of its mean prediction, shape ``(members,)``."""
+def holdout_error(model: DynamicsEnsemble, obs, action, target, score: HoldoutScore = "mean") -> torch.Tensor:
+    """Each member's squared error of its mean prediction, shape ``(members,)``: the mean over all outputs
+    (``mean``), or the state outputs' mean plus the reward's (``state_and_reward``, with a reward head)."""
     mean, _ = model(obs, action)
-    return ((mean - target) ** 2).mean(dim=(1, 2))
+    squared = (mean - target) ** 2
+    if score == "mean" or not model.with_reward:
+        return squared.mean(dim=(1, 2))
+    return squared[..., : model.obs_dim].mean(dim=(1, 2)) + squared[..., model.obs_dim].mean(dim=1)
 
 
 def _keep_members(best_state: dict, current: dict, improved: torch.Tensor) -> None:
@@ -255,9 +279,11 @@ def cached_dynamics(
     logger=None,
 ) -> tuple[DynamicsEnsemble, dict]:
     """The trained ensemble for (data, seed, config), from the cache when there, trained and cached otherwise."""
-    identity = dataclasses.asdict(config)
-    if config.precision == "float32":
-        del identity["precision"]  # float32 ensembles keep the keys they had before precision was a field
+    identity = {
+        name: value
+        for name, value in dataclasses.asdict(config).items()
+        if name not in KEYLESS_DEFAULTS or KEYLESS_DEFAULTS[name] != value
+    }
     key = hashlib.sha256(
         json.dumps(
             {

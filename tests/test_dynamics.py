@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.dynamics import DynamicsConfig, DynamicsEnsemble, cached_dynamics, holdout_mse, train_dynamics
+from baselines.dynamics import DynamicsConfig, DynamicsEnsemble, cached_dynamics, holdout_error, train_dynamics
 from offirl_bench.data import Transitions
 
 SMALL = {
@@ -72,9 +72,36 @@ def test_bfloat16_hidden_layers_agree_with_float32_on_the_same_weights():
     assert torch.allclose(logvar, fast_logvar, atol=0.05)
 
 
-def test_an_unknown_precision_is_refused():
+def test_an_unknown_precision_or_holdout_score_is_refused():
     with pytest.raises(ValueError, match="precision"):
         DynamicsConfig(precision="float16")
+    with pytest.raises(ValueError, match="holdout_score"):
+        DynamicsConfig(holdout_score="median")
+
+
+def test_the_state_and_reward_score_weighs_the_reward_as_much_as_the_whole_state():
+    model = DynamicsEnsemble(4, 2, DynamicsConfig(**SMALL), with_reward=True)
+    obs, action = torch.randn(64, 4), torch.randn(64, 2)
+    with torch.no_grad():
+        mean, _ = model(obs, action)
+    offset = torch.tensor([1.0, 1.0, 1.0, 1.0, 3.0])  # every state output off by 1, the reward by 3
+    target = mean[0] + offset
+    member_0 = [float(holdout_error(model, obs, action, target, score)[0]) for score in ("mean", "state_and_reward")]
+    assert member_0 == pytest.approx([(4 * 1 + 9) / 5, 1 + 9], rel=1e-5)
+
+
+def test_the_report_records_the_holdout_score_the_run_stopped_on():
+    data = linear_system(rows=600)
+    data.reward = np.where(data.obs[:, 0] > 0, 5.0, -5.0).astype(np.float32)  # a reward far harder than the state
+    config = DynamicsConfig(**{**SMALL, "max_epochs": 2, "updates_per_epoch": 20})
+    scores = {}
+    for score in ("mean", "state_and_reward"):
+        _, report = train_dynamics(
+            data, dataclasses.replace(config, holdout_score=score), True, seed=0, device=torch.device("cpu")
+        )
+        assert report["holdout_score"] == score and len(report["holdout_mse_members"]) == config.members
+        scores[score] = report["best_holdout_mse_by_epoch"][-1]
+    assert scores["state_and_reward"] > 2 * scores["mean"]
 
 
 def test_a_trained_ensemble_is_cached_per_config(tmp_path, monkeypatch):
@@ -91,4 +118,4 @@ def test_a_trained_ensemble_is_cached_per_config(tmp_path, monkeypatch):
     assert torch.equal(first.mean_step(obs, action), again.mean_step(obs, action))
     assert len(list((tmp_path / "dynamics").glob("*.pt"))) == 2
     target = torch.as_tensor(data.next_obs - data.obs)
-    assert holdout_mse(again, obs, action, target).shape == (config.members,)
+    assert holdout_error(again, obs, action, target).shape == (config.members,)
