@@ -30,7 +30,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from baselines.termination import termination_fn
-from offirl_bench.config import AT_LEAST_ONE, POSITIVE
+from offirl_bench.config import AT_LEAST_ONE, FRACTION, POSITIVE
 from offirl_bench.data import Transitions
 from offirl_bench.nn import EnsembleLinear, autocast, descend, fused_adam, init_parameters
 from offirl_bench.results import save_torch_atomically
@@ -40,7 +40,7 @@ Precision = Literal["float32", "bfloat16"]
 PRECISIONS = get_args(Precision)
 HoldoutScore = Literal["mean", "state_and_reward"]
 HOLDOUT_SCORES = get_args(HoldoutScore)
-KEYLESS_DEFAULTS = {"precision": "float32", "holdout_score": "mean"}
+KEYLESS_DEFAULTS = {"precision": "float32", "holdout_score": "mean", "nll_beta": 0.0}
 """Fields added after ensembles were cached, left out of the cache key at these values so those ensembles keep
 their keys."""
 CACHE_VERSION = 2
@@ -86,6 +86,14 @@ class DynamicsConfig:
     reward's own error fell 58% (1.66 to 0.70, against a variance of 2.17) and its correlation with the true reward
     on ``D`` rose from 0.51 to 0.88 (``leaderboard/diagnostics/README.md``, ``ant-mixed``)."""
 
+    nll_beta: float = 0.0
+    """The beta of beta-NLL (Seitzer et al., 2022): each output's Gaussian NLL term is weighted by its predicted
+    variance to the power beta (held constant in the gradient), so that outputs the ensemble calls noisy still
+    pull their means; 0: the plain NLL (MOPO's), 1: the means get mean-squared-error gradients. Why it exists:
+    on ant-mixed the plain NLL gives the near-constant contact-force outputs log-variances of -7 to -10 and 64-70%
+    of the variance-weighted error, and the velocity changes (log-variance 0.9-1.4) are not fitted at all
+    (error 0.98 of their variance; ``baselines.experiments.dynamics_outputs``)."""
+
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
             ("members", "elites", "hidden", "layers", "batch_size", "holdout", "updates_per_epoch", "max_epochs"),
@@ -93,6 +101,7 @@ class DynamicsConfig:
         ),
         "patience": AT_LEAST_ONE,
         "lr": POSITIVE,
+        "nll_beta": FRACTION,
     }
 
     def __post_init__(self):
@@ -136,9 +145,9 @@ class DynamicsEnsemble(nn.Module):
         return mean, logvar
 
     def loss(self, obs, action, target) -> torch.Tensor:
-        """Gaussian NLL summed over members, plus the log-variance bound term and layer-wise weight decay."""
+        """Gaussian (beta-)NLL summed over members, plus the log-variance bound term and layer-wise weight decay."""
         mean, logvar = self(obs, action)
-        nll = (((mean - target) ** 2) * torch.exp(-logvar) + logvar).mean(dim=(1, 2)).sum()
+        nll = gaussian_nll(mean, logvar, target, self.config.nll_beta)
         bounds = 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
         decay = sum(wd * layer.weight.pow(2).sum() / 2 for wd, layer in zip(WEIGHT_DECAYS, [*self.hidden, self.head]))
         return nll + bounds + decay
@@ -174,7 +183,17 @@ class DynamicsEnsemble(nn.Module):
         return mean[self.elite_index, :, self.obs_dim].mean(0)
 
 
-def _targets(data: Transitions, with_reward: bool) -> np.ndarray:
+def gaussian_nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor, beta: float = 0.0) -> torch.Tensor:
+    """The Gaussian negative log-likelihood (less constants), averaged over rows and outputs and summed over
+    members; with ``beta > 0`` each term is weighted by ``exp(beta * logvar)``, held constant (beta-NLL)."""
+    nll = ((mean - target) ** 2) * torch.exp(-logvar) + logvar
+    if beta > 0:
+        nll = nll * torch.exp(beta * logvar.detach())
+    return nll.mean(dim=(1, 2)).sum()
+
+
+def ensemble_targets(data: Transitions, with_reward: bool) -> np.ndarray:
+    """What the ensemble learns to predict for each row: ``s' - s``, and the reward beside it if ``with_reward``."""
     delta = data.next_obs - data.obs
     return np.concatenate([delta, data.reward[:, None]], 1) if with_reward else delta
 
@@ -186,7 +205,7 @@ def train_dynamics(
     generator = torch.Generator(device=device).manual_seed(seed)  # its own: a cached ensemble is a function of seed
     obs = torch.as_tensor(data.obs, device=device)
     action = torch.as_tensor(data.action, device=device)
-    target = torch.as_tensor(_targets(data, with_reward), dtype=torch.float32, device=device)
+    target = torch.as_tensor(ensemble_targets(data, with_reward), dtype=torch.float32, device=device)
     perm = torch.randperm(len(obs), generator=generator, device=device)
     holdout, train = perm[: min(config.holdout, len(obs) // 5)], perm[min(config.holdout, len(obs) // 5) :]
     model = init_parameters(DynamicsEnsemble(obs.shape[1], action.shape[1], config, with_reward).to(device), generator)
@@ -268,17 +287,8 @@ def cache_dir() -> Path:
     return Path(root) / "dynamics"
 
 
-def cached_dynamics(
-    data: Transitions,
-    env_id: str,
-    config: DynamicsConfig,
-    with_reward: bool,
-    seed: int,
-    device: torch.device,
-    use_cache: bool = True,
-    logger=None,
-) -> tuple[DynamicsEnsemble, dict]:
-    """The trained ensemble for (data, seed, config), from the cache when there, trained and cached otherwise."""
+def cache_path(data: Transitions, env_id: str, config: DynamicsConfig, with_reward: bool, seed: int) -> Path:
+    """Where the ensemble trained on (data, seed, config) is cached, whether or not it is there yet."""
     identity = {
         name: value
         for name, value in dataclasses.asdict(config).items()
@@ -296,7 +306,21 @@ def cached_dynamics(
             sort_keys=True,
         ).encode()
     ).hexdigest()[:20]
-    path = cache_dir() / f"{env_id}-{key}.pt"
+    return cache_dir() / f"{env_id}-{key}.pt"
+
+
+def cached_dynamics(
+    data: Transitions,
+    env_id: str,
+    config: DynamicsConfig,
+    with_reward: bool,
+    seed: int,
+    device: torch.device,
+    use_cache: bool = True,
+    logger=None,
+) -> tuple[DynamicsEnsemble, dict]:
+    """The trained ensemble for (data, seed, config), from the cache when there, trained and cached otherwise."""
+    path = cache_path(data, env_id, config, with_reward, seed)
     if use_cache and path.exists():
         try:
             blob = torch.load(path, map_location=device, weights_only=True)

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.dynamics import DynamicsConfig, DynamicsEnsemble, cached_dynamics, holdout_error, train_dynamics
+from baselines.dynamics import (
+    DynamicsConfig,
+    DynamicsEnsemble,
+    cache_path,
+    cached_dynamics,
+    gaussian_nll,
+    holdout_error,
+    train_dynamics,
+)
 from offirl_bench.data import Transitions
 
 SMALL = {
@@ -88,6 +96,29 @@ def test_the_state_and_reward_score_weighs_the_reward_as_much_as_the_whole_state
     target = mean[0] + offset
     member_0 = [float(holdout_error(model, obs, action, target, score)[0]) for score in ("mean", "state_and_reward")]
     assert member_0 == pytest.approx([(4 * 1 + 9) / 5, 1 + 9], rel=1e-5)
+
+
+def test_beta_nll_gives_the_means_the_gradient_of_the_squared_error_at_beta_1():
+    torch.manual_seed(0)
+    target, logvar = torch.randn(3, 16, 5), torch.randn(3, 16, 5)
+    gradients = {}
+    for beta in (0.0, 1.0):
+        mean = torch.randn(3, 16, 5, generator=torch.Generator().manual_seed(1)).requires_grad_()
+        gaussian_nll(mean, logvar, target, beta).backward()
+        gradients[beta] = mean.grad
+    residual = torch.randn(3, 16, 5, generator=torch.Generator().manual_seed(1)) - target
+    assert torch.allclose(gradients[0.0], 2 * residual * torch.exp(-logvar) / 80)
+    assert torch.allclose(gradients[1.0], 2 * residual / 80)
+
+
+def test_fields_added_later_keep_the_cache_key_of_the_ensembles_cached_before_them_at_their_defaults():
+    data = linear_system(rows=100)
+    config = DynamicsConfig(**{**SMALL, "max_epochs": 1, "updates_per_epoch": 2})
+    # the key cached_dynamics gave this ensemble at db8c290, before holdout_score and nll_beta existed
+    assert cache_path(data, "Hopper-v5", config, False, 0).name == "Hopper-v5-e1a6e0e09dffae50e99a.pt"
+    for change in ({"holdout_score": "state_and_reward"}, {"nll_beta": 0.5}, {"precision": "bfloat16"}):
+        other = cache_path(data, "Hopper-v5", dataclasses.replace(config, **change), False, 0)
+        assert other.name != "Hopper-v5-e1a6e0e09dffae50e99a.pt"
 
 
 def test_the_report_records_the_holdout_score_the_run_stopped_on():

@@ -85,3 +85,21 @@ def test_model_reward_probe_sets_the_models_reward_beside_the_simulators_on_the_
     episode = play_episode(agent, make_env("Hopper-v5"), 1_000_000)
     line = next(line for line in printed.splitlines() if line.startswith("episode seed 1000000"))
     assert f"true reward per step {episode['env_reward'].mean():.3f}," in line
+
+
+def test_dynamics_outputs_reads_the_runs_cached_ensemble_and_splits_its_outputs(tiny_suite, tmp_path, capsys):
+    from baselines.experiments.dynamics_outputs import main as outputs_probe
+    from baselines.experiments.dynamics_outputs import output_groups
+
+    groups = output_groups("Ant-v5", 105, with_reward=True)
+    assert [(g.start, g.stop) for g in groups.values()] == [(0, 13), (13, 27), (27, 105), (105, 106)]
+    assert list(output_groups("Hopper-v5", 11, with_reward=False)) == ["positions", "velocities"]
+    with pytest.raises(SystemExit, match="no cached ensemble"):
+        outputs_probe("combo", "hopper-medium", 7, [], budget="smoke")  # no test runs seed 7
+    args = ("eval", "--agent", "combo", "--task", "hopper-medium", "--budget", "smoke", "--out", str(tmp_path))
+    assert main(list(args)) == 0
+    outputs_probe("combo", "hopper-medium", 0, [], budget="smoke")
+    lines = capsys.readouterr().out.splitlines()
+    shares = [float(line.rsplit(" ", 1)[1]) for line in lines if "share of the weighted error" in line]
+    assert len(shares) == 3 and sum(shares) == pytest.approx(1, abs=0.005)
+    assert any(line.startswith("mean |a| 0.0-0.3") for line in lines)

@@ -1,0 +1,109 @@
+"""Which outputs a cached dynamics ensemble fits, and which ones its training loss spends itself on.
+Usage: python -m baselines.experiments.dynamics_outputs --agent combo --task ant-mixed --seed 0
+       [--budget NAME] [--set K=V ...]
+
+On a sample of ``D``'s rows, for each group of outputs (the observed positions, the velocities, Ant's contact
+forces, the reward): the elites' squared error against the group's variance, their predicted log-variance, and
+the group's share of the Gaussian NLL's variance-weighted error ``(mean - target)^2 / var``, the part of the loss
+that moves the means. With a reward head it also sets the true reward beside the predicted one by the actions'
+mean magnitude, where the environment's control cost grows. It reads the agent's ensemble from the dynamics cache
+and trains nothing. The diagnostic behind the Ant finding of COMBO in leaderboard/diagnostics/README.md
+("ant-mixed").
+"""
+
+import argparse
+
+import numpy as np
+import torch
+
+from baselines.dynamics import DynamicsEnsemble, cache_path, cached_dynamics, ensemble_targets
+from baselines.mujoco_state import DROPPED_POSITIONS
+from offirl_bench.agents import resolve_agent, uses_true_reward
+from offirl_bench.config import make_config
+from offirl_bench.data import load_offline_data
+from offirl_bench.envs import make_env
+from offirl_bench.tasks import env_family, get_task
+
+DATA_ROWS = 5000
+ACTION_BINS = (0.0, 0.3, 0.5, 0.7, 0.8, 0.9, 1.0)
+
+
+def output_groups(env_id: str, obs_dim: int, with_reward: bool) -> dict[str, slice]:
+    """The ensemble's outputs by what they predict: the observed positions' and velocities' changes, the rest of
+    the observation (Ant-v5's contact forces), and the reward."""
+    model = make_env(env_id).unwrapped.model
+    positions = model.nq - DROPPED_POSITIONS[env_family(env_id)]
+    groups = {"positions": slice(0, positions), "velocities": slice(positions, positions + model.nv)}
+    if positions + model.nv < obs_dim:
+        groups["contact forces"] = slice(positions + model.nv, obs_dim)
+    if with_reward:
+        groups["reward"] = slice(obs_dim, obs_dim + 1)
+    return groups
+
+
+def group_table(model: DynamicsEnsemble, obs, action, target: np.ndarray, groups: dict[str, slice]) -> list[str]:
+    """One line per group: squared error over variance, mean predicted log-variance, share of the weighted error."""
+    with torch.no_grad():
+        mean, logvar = model(torch.as_tensor(obs), torch.as_tensor(action))
+    elites = model.elite_index
+    squared_rows = (mean[elites] - torch.as_tensor(target)) ** 2
+    squared = squared_rows.mean(1).numpy()  # (elites, outputs)
+    weighted = (squared_rows * torch.exp(-logvar[elites])).mean((0, 1)).numpy()
+    variance = target.var(0)
+    lines = []
+    for name, where in groups.items():
+        relative = squared.mean(0)[where] / np.maximum(variance[where], 1e-8)
+        lines.append(
+            f"{name:>15} ({where.stop - where.start} outputs): error / variance {np.median(relative):.3f} (median), "
+            f"log-variance {logvar[elites][..., where].mean():.2f}, "
+            f"share of the weighted error {weighted[where].sum() / weighted.sum():.3f}"
+        )
+    return lines
+
+
+def reward_by_action_size(model: DynamicsEnsemble, data, rng: np.random.Generator) -> list[str]:
+    """The true and predicted reward per step on up to ``DATA_ROWS`` rows of each bin of ``D``'s rows by the mean
+    magnitude of their action (the extreme bins are rare in ``D``)."""
+    size = np.abs(data.action).mean(1)
+    lines = []
+    for low, high in zip(ACTION_BINS[:-1], ACTION_BINS[1:]):
+        in_bin = np.flatnonzero((size >= low) & ((size < high) | (high == ACTION_BINS[-1])))
+        if len(in_bin):
+            rows = rng.permutation(in_bin)[:DATA_ROWS]
+            predicted = model.mean_reward(torch.as_tensor(data.obs[rows]), torch.as_tensor(data.action[rows]))
+            lines.append(
+                f"mean |a| {low:.1f}-{high:.1f} ({len(in_bin)} rows of D): true reward {data.reward[rows].mean():.2f}, "
+                f"the model's {predicted.mean():.2f}"
+            )
+    return lines
+
+
+def main(agent_name: str, task_id: str, seed: int, overrides: list[str], budget: str = "standard") -> None:
+    """Print the group table (and the reward by action size) for the agent's cached ensemble on the task."""
+    torch.set_num_threads(1)
+    task, cls = get_task(task_id), resolve_agent(agent_name)
+    config = make_config(cls.Config, budget, overrides)
+    with_reward = uses_true_reward(cls)
+    data = load_offline_data(task, with_rewards=with_reward).all()
+    if not cache_path(data, task.env_id, config.dynamics, with_reward, seed).exists():
+        raise SystemExit(f"dynamics_outputs: no cached ensemble of {agent_name} on {task_id} seed {seed}; run it first")
+    model, report = cached_dynamics(data, task.env_id, config.dynamics, with_reward, seed, torch.device("cpu"))
+    print(f"ensemble: {report['epochs']} epochs, early stop {report['early_stopped']}")
+    rng = np.random.default_rng(seed)
+    rows = rng.choice(len(data.obs), min(DATA_ROWS, len(data.obs)), replace=False)
+    obs, action, target = data.obs[rows], data.action[rows], ensemble_targets(data, with_reward)[rows]
+    groups = output_groups(task.env_id, data.obs.shape[1], with_reward)
+    print(f"{len(rows)} rows of D:", *group_table(model, obs, action, target, groups), sep="\n")
+    if with_reward:
+        print(*reward_by_action_size(model, data, rng), sep="\n")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agent", required=True, help="a model-based agent (its config has dynamics)")
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--seed", type=int, required=True, help="the run's seed (its ensemble's)")
+    parser.add_argument("--budget", default="standard")
+    parser.add_argument("--set", nargs="+", default=[], dest="overrides", help="fields the run set")
+    args = parser.parse_args()
+    main(args.agent, args.task, args.seed, args.overrides, args.budget)
