@@ -92,7 +92,9 @@ class DynamicsConfig:
     pull their means; 0: the plain NLL (MOPO's), 1: the means get mean-squared-error gradients. Why it exists:
     on ant-mixed the plain NLL gives the near-constant contact-force outputs log-variances of -7 to -10 and 64-70%
     of the variance-weighted error, and the velocity changes (log-variance 0.9-1.4) are not fitted at all
-    (error 0.98 of their variance; ``baselines.experiments.dynamics_outputs``)."""
+    (error 0.98 of their variance; ``baselines.experiments.dynamics_outputs``). With 0.5 the same ensemble's
+    holdout MSE fell from 1.271 to 0.046 and its velocity error to 0.014 of their variance (1.0: 0.051, 0.012);
+    COMBO on it is not yet measured, so the default stays MOPO's."""
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(

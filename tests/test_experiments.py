@@ -98,8 +98,9 @@ def test_dynamics_outputs_reads_the_runs_cached_ensemble_and_splits_its_outputs(
         outputs_probe("combo", "hopper-medium", 7, [], budget="smoke")  # no test runs seed 7
     args = ("eval", "--agent", "combo", "--task", "hopper-medium", "--budget", "smoke", "--out", str(tmp_path))
     assert main(list(args)) == 0
-    outputs_probe("combo", "hopper-medium", 0, [], budget="smoke")
+    outputs_probe("combo", "hopper-medium", 0, [], budget="smoke", mse_updates=20)
     lines = capsys.readouterr().out.splitlines()
+    assert lines[-1].startswith("a plain network, 20 updates by mean squared error")
     shares = [float(line.rsplit(" ", 1)[1]) for line in lines if "share of the weighted error" in line]
     assert len(shares) == 3 and sum(shares) == pytest.approx(1, abs=0.005)
     assert any(line.startswith("mean |a| 0.0-0.3") for line in lines)

@@ -1,14 +1,16 @@
 """Which outputs a cached dynamics ensemble fits, and which ones its training loss spends itself on.
 Usage: python -m baselines.experiments.dynamics_outputs --agent combo --task ant-mixed --seed 0
-       [--budget NAME] [--set K=V ...]
+       [--budget NAME] [--set K=V ...] [--mse-baseline N]
 
 On a sample of ``D``'s rows, for each group of outputs (the observed positions, the velocities, Ant's contact
 forces, the reward): the elites' squared error against the group's variance, their predicted log-variance, and
 the group's share of the Gaussian NLL's variance-weighted error ``(mean - target)^2 / var``, the part of the loss
 that moves the means. With a reward head it also sets the true reward beside the predicted one by the actions'
-mean magnitude, where the environment's control cost grows. It reads the agent's ensemble from the dynamics cache
-and trains nothing. The diagnostic behind the Ant finding of COMBO in leaderboard/diagnostics/README.md
-("ant-mixed").
+mean magnitude, where the environment's control cost grows. It reads the agent's ensemble from the dynamics cache.
+``--mse-baseline N`` also trains, for N updates, one plain network of a member's size on the same standardised
+inputs by mean squared error on standardised targets, and prints its error over variance by group on the same
+rows: what the data let a network learn, apart from how the NLL weighs the outputs. The diagnostic behind the Ant
+finding of COMBO in leaderboard/diagnostics/README.md ("ant-mixed").
 """
 
 import argparse
@@ -22,6 +24,7 @@ from offirl_bench.agents import resolve_agent, uses_true_reward
 from offirl_bench.config import make_config
 from offirl_bench.data import load_offline_data
 from offirl_bench.envs import make_env
+from offirl_bench.nn import descend, init_parameters, mlp
 from offirl_bench.tasks import env_family, get_task
 
 DATA_ROWS = 5000
@@ -61,6 +64,28 @@ def group_table(model: DynamicsEnsemble, obs, action, target: np.ndarray, groups
     return lines
 
 
+def mse_baseline(data, with_reward: bool, config, rows: np.ndarray, groups: dict, updates: int, seed: int) -> str:
+    """Median error over variance by group on ``rows`` of one MLP of a member's size (``config``: the ensemble's),
+    trained on ``D`` by mean squared error on standardised targets."""
+    generator = torch.Generator().manual_seed(seed)
+    inputs = torch.as_tensor(np.concatenate([data.obs, data.action], 1))
+    target = torch.as_tensor(ensemble_targets(data, with_reward), dtype=torch.float32)
+    inputs = (inputs - inputs.mean(0)) / inputs.std(0).clamp_min(1e-6)
+    target = (target - target.mean(0)) / target.std(0).clamp_min(1e-6)
+    net = init_parameters(mlp(inputs.shape[1], target.shape[1], config.hidden, config.layers, torch.nn.SiLU), generator)
+    optimiser = torch.optim.Adam(net.parameters(), config.lr)
+    for _ in range(updates):
+        batch = torch.randint(len(inputs), (config.batch_size,), generator=generator)
+        descend(optimiser, ((net(inputs[batch]) - target[batch]) ** 2).mean())
+    with torch.no_grad():
+        picked = torch.as_tensor(rows)
+        relative = ((net(inputs[picked]) - target[picked]) ** 2).mean(0).numpy() / np.maximum(
+            target[picked].var(0).numpy(), 1e-8
+        )
+    medians = ", ".join(f"{name} {np.median(relative[where]):.3f}" for name, where in groups.items())
+    return f"a plain network, {updates} updates by mean squared error: error / variance (median) {medians}"
+
+
 def reward_by_action_size(model: DynamicsEnsemble, data, rng: np.random.Generator) -> list[str]:
     """The true and predicted reward per step on up to ``DATA_ROWS`` rows of each bin of ``D``'s rows by the mean
     magnitude of their action (the extreme bins are rare in ``D``)."""
@@ -78,8 +103,11 @@ def reward_by_action_size(model: DynamicsEnsemble, data, rng: np.random.Generato
     return lines
 
 
-def main(agent_name: str, task_id: str, seed: int, overrides: list[str], budget: str = "standard") -> None:
-    """Print the group table (and the reward by action size) for the agent's cached ensemble on the task."""
+def main(
+    agent_name: str, task_id: str, seed: int, overrides: list[str], budget: str = "standard", mse_updates: int = 0
+) -> None:
+    """Print the group table (and the reward by action size) for the agent's cached ensemble on the task, and with
+    ``mse_updates`` the plain network's errors beside it."""
     torch.set_num_threads(1)
     task, cls = get_task(task_id), resolve_agent(agent_name)
     config = make_config(cls.Config, budget, overrides)
@@ -96,6 +124,8 @@ def main(agent_name: str, task_id: str, seed: int, overrides: list[str], budget:
     print(f"{len(rows)} rows of D:", *group_table(model, obs, action, target, groups), sep="\n")
     if with_reward:
         print(*reward_by_action_size(model, data, rng), sep="\n")
+    if mse_updates:
+        print(mse_baseline(data, with_reward, config.dynamics, rows, groups, mse_updates, seed))
 
 
 if __name__ == "__main__":
@@ -105,5 +135,6 @@ if __name__ == "__main__":
     parser.add_argument("--seed", type=int, required=True, help="the run's seed (its ensemble's)")
     parser.add_argument("--budget", default="standard")
     parser.add_argument("--set", nargs="+", default=[], dest="overrides", help="fields the run set")
+    parser.add_argument("--mse-baseline", type=int, default=0, metavar="N", help="train the plain network N updates")
     args = parser.parse_args()
-    main(args.agent, args.task, args.seed, args.overrides, args.budget)
+    main(args.agent, args.task, args.seed, args.overrides, args.budget, args.mse_baseline)
