@@ -93,8 +93,10 @@ class DynamicsConfig:
     on ant-mixed the plain NLL gives the near-constant contact-force outputs log-variances of -7 to -10 and 64-70%
     of the variance-weighted error, and the velocity changes (log-variance 0.9-1.4) are not fitted at all
     (error 0.98 of their variance; ``baselines.experiments.dynamics_outputs``). With 0.5 the same ensemble's
-    holdout MSE fell from 1.271 to 0.046 and its velocity error to 0.014 of their variance (1.0: 0.051, 0.012);
-    COMBO on it is not yet measured, so the default stays MOPO's."""
+    holdout MSE fell from 1.271 to 0.046 and its velocity error to 0.014 of their variance (1.0: 0.051, 0.012).
+    COMBO on it (ant-mixed, seed 0, standard budget; ``leaderboard/diagnostics/README.md``, ``dynamics-nll-beta/``)
+    scored 18.0 on average over its curve points at 5k-40k, against 4.5 for the standard record, but was stopped
+    at 40k, before the point where the standard run collapsed; so the default stays MOPO's."""
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
