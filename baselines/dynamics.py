@@ -40,7 +40,11 @@ Precision = Literal["float32", "bfloat16"]
 PRECISIONS = get_args(Precision)
 HoldoutScore = Literal["mean", "state_and_reward"]
 HOLDOUT_SCORES = get_args(HoldoutScore)
-KEYLESS_DEFAULTS = {"precision": "float32", "holdout_score": "mean", "nll_beta": 0.0}
+BoundsWeight = Literal["constant", "nll_beta"]
+BOUNDS_WEIGHTS = get_args(BoundsWeight)
+BOUNDS_COEFFICIENT = 0.01
+"""The weight of the log-variance bound term ``max_logvar - min_logvar`` per output (MBPO's)."""
+KEYLESS_DEFAULTS = {"precision": "float32", "holdout_score": "mean", "nll_beta": 0.0, "bounds_weight": "constant"}
 """Fields added after ensembles were cached, left out of the cache key at these values so those ensembles keep
 their keys."""
 CACHE_VERSION = 2
@@ -96,7 +100,24 @@ class DynamicsConfig:
     holdout MSE fell from 1.271 to 0.046 and its velocity error to 0.014 of their variance (1.0: 0.051, 0.012).
     COMBO on it (ant-mixed, seed 0, standard budget; ``leaderboard/diagnostics/README.md``, ``dynamics-nll-beta/``)
     scored 18.0 on average over its curve points at 5k-40k, against 4.5 for the standard record, but was stopped
-    at 40k, before the point where the standard run collapsed; so the default stays MOPO's."""
+    at 40k, before the point where the standard run collapsed; so the default stays MOPO's. Its predicted
+    variances are not calibrated under the default bound term: see ``bounds_weight``."""
+
+    bounds_weight: BoundsWeight = "constant"
+    """How the log-variance bound term weighs against the NLL. ``constant``: 0.01 per output whatever
+    ``nll_beta`` (MBPO's; the only form at ``nll_beta=0``, where both forms are the same); ``nll_beta``: each
+    output's term is weighted by the mean of its beta-NLL weight ``exp(nll_beta * logvar)`` (held constant), so
+    the bounds pull against the NLL as hard as at ``nll_beta=0``. Why it exists: beta-NLL scales the NLL's pull on
+    a log-variance by ``var^beta`` and leaves the bound term's 0.01 as it is, so on an output the ensemble fits
+    well the floor ``min_logvar`` settles where ``members / outputs * var^beta = 0.01``, whatever the output's
+    error: ``var = (0.01 * 106 / 7)^2 = 0.023`` at beta 0.5 on ant-mixed with a reward head (log-variance -3.78).
+    The 0.5 ensemble of COMBO seed 0 has ``min_logvar`` -3.69 on its positions (-3.73 on the torso height) and its
+    ``max_logvar`` has fallen below it (-19), so every predicted variance is its floor: the torso height's
+    predicted noise has std 0.155 where the data's one-step change has std 0.033, and 16.7% of the sampled model
+    steps from ``D``'s rows end the episode (0.3% in the data, 0.3% at the mean prediction;
+    ``baselines.experiments.dynamics_outputs``). That is why COMBO's rollouts in that model end after 7 steps.
+    With ``nll_beta`` weighting, the floor's balance is ``1 - error^2 / var = 0.01 * outputs / members``, as at
+    beta 0 (``tests/test_dynamics.py``). Not yet measured on a trained ensemble, so the default stays."""
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
@@ -114,6 +135,10 @@ class DynamicsConfig:
         if self.holdout_score not in HOLDOUT_SCORES:
             raise ValueError(
                 f"dynamics holdout_score must be one of {', '.join(HOLDOUT_SCORES)}, not {self.holdout_score!r}"
+            )
+        if self.bounds_weight not in BOUNDS_WEIGHTS:
+            raise ValueError(
+                f"dynamics bounds_weight must be one of {', '.join(BOUNDS_WEIGHTS)}, not {self.bounds_weight!r}"
             )
 
 
@@ -152,9 +177,17 @@ class DynamicsEnsemble(nn.Module):
         """Gaussian (beta-)NLL summed over members, plus the log-variance bound term and layer-wise weight decay."""
         mean, logvar = self(obs, action)
         nll = gaussian_nll(mean, logvar, target, self.config.nll_beta)
-        bounds = 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
         decay = sum(wd * layer.weight.pow(2).sum() / 2 for wd, layer in zip(WEIGHT_DECAYS, [*self.hidden, self.head]))
-        return nll + bounds + decay
+        return nll + self.bounds_penalty(logvar) + decay
+
+    def bounds_penalty(self, logvar: torch.Tensor) -> torch.Tensor:
+        """The term that pulls ``max_logvar`` down and ``min_logvar`` up, weighted as ``config.bounds_weight``
+        says; ``logvar``: the batch's predicted log-variances, ``(members, batch, out_dim)``."""
+        beta = self.config.nll_beta
+        if self.config.bounds_weight == "constant" or beta == 0:
+            return BOUNDS_COEFFICIENT * (self.max_logvar.sum() - self.min_logvar.sum())
+        weight = torch.exp(beta * logvar.detach()).mean((0, 1), keepdim=True)
+        return BOUNDS_COEFFICIENT * ((self.max_logvar - self.min_logvar) * weight).sum()
 
     @torch.no_grad()
     def step(self, obs: torch.Tensor, action: torch.Tensor, generator: torch.Generator | None = None):
@@ -313,6 +346,22 @@ def cache_path(data: Transitions, env_id: str, config: DynamicsConfig, with_rewa
     return cache_dir() / f"{env_id}-{key}.pt"
 
 
+def read_cached_dynamics(
+    path: Path, data: Transitions, config: DynamicsConfig, with_reward: bool, device: torch.device
+) -> tuple[DynamicsEnsemble, dict] | None:
+    """The ensemble and report stored at ``path`` (a :func:`cache_path`), or None where it is missing or
+    unreadable."""
+    if not path.exists():
+        return None
+    try:
+        blob = torch.load(path, map_location=device, weights_only=True)
+        model = DynamicsEnsemble(data.obs.shape[1], data.action.shape[1], config, with_reward).to(device)
+        model.load_state_dict(blob["state"])
+    except Exception:  # noqa: BLE001 - an unreadable cache entry is simply retrained
+        return None
+    return model, {**blob["report"], "cached": True}
+
+
 def cached_dynamics(
     data: Transitions,
     env_id: str,
@@ -325,14 +374,9 @@ def cached_dynamics(
 ) -> tuple[DynamicsEnsemble, dict]:
     """The trained ensemble for (data, seed, config), from the cache when there, trained and cached otherwise."""
     path = cache_path(data, env_id, config, with_reward, seed)
-    if use_cache and path.exists():
-        try:
-            blob = torch.load(path, map_location=device, weights_only=True)
-            model = DynamicsEnsemble(data.obs.shape[1], data.action.shape[1], config, with_reward).to(device)
-            model.load_state_dict(blob["state"])
-            return model, {**blob["report"], "cached": True}
-        except Exception:  # noqa: BLE001 - an unreadable cache entry is simply retrained
-            pass
+    cached = read_cached_dynamics(path, data, config, with_reward, device) if use_cache else None
+    if cached is not None:
+        return cached
     total = config.max_epochs * config.updates_per_epoch
     bar = logger.progress(total, "dynamics ensemble") if logger is not None else None
     model, report = train_dynamics(data, config, with_reward, seed, device, bar)

@@ -111,12 +111,47 @@ def test_beta_nll_gives_the_means_the_gradient_of_the_squared_error_at_beta_1():
     assert torch.allclose(gradients[1.0], 2 * residual / 80)
 
 
+def floor_gradient(bounds_weight: str, variance: float, beta: float = 0.5) -> torch.Tensor:
+    """The loss's gradient on ``min_logvar`` of an ensemble of SMALL whose means are exact and whose predicted
+    log-variances all sit at the floor ``log(variance)`` (``max_logvar`` far below it, as beta-NLL left Ant's)."""
+    config = DynamicsConfig(**SMALL, nll_beta=beta, bounds_weight=bounds_weight)
+    model = DynamicsEnsemble(obs_dim=4, act_dim=1, config=config, with_reward=True)
+    with torch.no_grad():
+        model.max_logvar.fill_(-40.0)
+        model.min_logvar.fill_(float(np.log(variance)))
+    obs, action = torch.randn(64, 4, generator=torch.Generator().manual_seed(0)), torch.zeros(64, 1)
+    with torch.no_grad():
+        exact = model(obs, action)[0]
+    model.loss(obs, action, exact).backward()
+    return model.min_logvar.grad.flatten()
+
+
+def test_the_constant_bound_term_sets_beta_nll_s_variance_floor_whatever_the_error():
+    members, outputs, beta = SMALL["members"], 5, 0.5
+    floor = (0.01 * outputs / members) ** (1 / beta)  # where members / outputs * var^beta = 0.01
+    assert torch.allclose(floor_gradient("constant", floor), torch.zeros(outputs), atol=1e-6)
+    assert (floor_gradient("constant", floor / 4) < 0).all()  # below it, the floor is pushed back up
+    weighted = floor_gradient("nll_beta", floor / 4)  # weighted, an exact fit pushes the floor down, as at beta 0
+    expected = (floor / 4) ** beta * (members / outputs - 0.01)
+    assert torch.allclose(weighted, torch.full((outputs,), expected), rtol=1e-4)
+
+
+def test_both_bound_weights_are_the_same_at_beta_0():
+    assert torch.equal(floor_gradient("constant", 0.1, beta=0.0), floor_gradient("nll_beta", 0.1, beta=0.0))
+
+
 def test_fields_added_later_keep_the_cache_key_of_the_ensembles_cached_before_them_at_their_defaults():
     data = linear_system(rows=100)
     config = DynamicsConfig(**{**SMALL, "max_epochs": 1, "updates_per_epoch": 2})
     # the key cached_dynamics gave this ensemble at db8c290, before holdout_score and nll_beta existed
     assert cache_path(data, "Hopper-v5", config, False, 0).name == "Hopper-v5-e1a6e0e09dffae50e99a.pt"
-    for change in ({"holdout_score": "state_and_reward"}, {"nll_beta": 0.5}, {"precision": "bfloat16"}):
+    changes = (
+        {"holdout_score": "state_and_reward"},
+        {"nll_beta": 0.5},
+        {"precision": "bfloat16"},
+        {"nll_beta": 0.5, "bounds_weight": "nll_beta"},
+    )
+    for change in changes:
         other = cache_path(data, "Hopper-v5", dataclasses.replace(config, **change), False, 0)
         assert other.name != "Hopper-v5-e1a6e0e09dffae50e99a.pt"
 

@@ -2,13 +2,17 @@
 
 import numpy as np
 import pytest
+import torch
 
 from baselines.cost import absorbing_reward
 from baselines.experiments.critic_on_policy import load_critic, play, realised_values
 from baselines.experiments.critic_on_policy import main as probe
 from baselines.oril import ORIL
+from baselines.termination import hopper_terminated
 from offirl_bench.cli import main
+from offirl_bench.data import load_offline_data
 from offirl_bench.envs import make_env
+from offirl_bench.tasks import get_task
 
 
 def test_critic_probe_reads_the_runs_critics_and_its_values_obey_the_bellman_sum(tiny_suite, tmp_path, capsys):
@@ -94,13 +98,20 @@ def test_dynamics_outputs_reads_the_runs_cached_ensemble_and_splits_its_outputs(
     groups = output_groups("Ant-v5", 105, with_reward=True)
     assert [(g.start, g.stop) for g in groups.values()] == [(0, 13), (13, 27), (27, 105), (105, 106)]
     assert list(output_groups("Hopper-v5", 11, with_reward=False)) == ["positions", "velocities"]
-    with pytest.raises(SystemExit, match="no cached ensemble"):
+    with pytest.raises(SystemExit, match="no readable cached ensemble"):
         outputs_probe("combo", "hopper-medium", 7, [], budget="smoke")  # no test runs seed 7
     args = ("eval", "--agent", "combo", "--task", "hopper-medium", "--budget", "smoke", "--out", str(tmp_path))
     assert main(list(args)) == 0
     outputs_probe("combo", "hopper-medium", 0, [], budget="smoke", mse_updates=20)
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1].startswith("a plain network, 20 updates by mean squared error")
+    data = load_offline_data(get_task("hopper-medium")).all()
+    rows = np.random.default_rng(0).choice(len(data.obs), min(5000, len(data.obs)), replace=False)
+    fallen = hopper_terminated(torch.as_tensor(data.next_obs[rows])).float().mean()
+    assert f"termination after one step: data {fallen:.4f}, mean prediction" in "\n".join(lines)
     shares = [float(line.rsplit(" ", 1)[1]) for line in lines if "share of the weighted error" in line]
     assert len(shares) == 3 and sum(shares) == pytest.approx(1, abs=0.005)
     assert any(line.startswith("mean |a| 0.0-0.3") for line in lines)
+    outputs_probe("combo", "hopper-medium", 7, [], budget="smoke", train=True)  # trains seed 7's and caches it
+    outputs_probe("combo", "hopper-medium", 7, [], budget="smoke")
+    assert capsys.readouterr().out.count("termination after one step") == 2
