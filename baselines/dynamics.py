@@ -99,8 +99,8 @@ class DynamicsConfig:
     (error 0.98 of their variance; ``baselines.experiments.dynamics_outputs``). With 0.5 the same ensemble's
     holdout MSE fell from 1.271 to 0.046 and its velocity error to 0.014 of their variance (1.0: 0.051, 0.012).
     COMBO on it (ant-mixed, seed 0, standard budget; ``leaderboard/diagnostics/README.md``, ``dynamics-nll-beta/``)
-    scored 18.0 on average over its curve points at 5k-40k, against 4.5 for the standard record, but was stopped
-    at 40k, before the point where the standard run collapsed; so the default stays MOPO's. Its predicted
+    ended at 33.1 (last five points 24.6, no collapse) where the standard record ended at -51.0 and BC scores
+    30.1; one seed, so the default stays MOPO's until more seeds are run. Its predicted
     variances are not calibrated under the default bound term: see ``bounds_weight``."""
 
     bounds_weight: BoundsWeight = "constant"
