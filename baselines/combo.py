@@ -258,8 +258,20 @@ class TrueRewardComboConfig(ComboConfig):
     2 ended at 101.4 and 101.7 and seed 1 at 87.6 (mean 96.9; ``rollout-start-share/``, relabelled into
     ``leaderboard/results/``), and fresh seeds 3 and 4, run after the fields were chosen, at 85.9 and 36.1. The
     records of the shared standard moved to ``leaderboard/diagnostics/combo-uniform-starts/``.
+
+    On Ant the ``standard`` budget also sets ``dynamics.nll_beta=0.5`` (a per-environment setting, as the paper's
+    beta is). Why (COMBO, ant-mixed, seed 0; ``leaderboard/diagnostics/README.md``, ``ant-mixed``): with MOPO's
+    plain NLL the ensemble leaves Ant's joint-velocity changes unfitted (error 0.98 of their variance) and misses
+    the control cost, and the policy learnt on it collapses to -51.0 (now
+    ``leaderboard/diagnostics/combo-ant-plain-nll/``) by pressing its actions to the bounds, where the model pays
+    +0.9 per step and the simulator -1.9 to -2.8; a 30-epoch ensemble collapses as well (-65.1). With beta-NLL
+    at 0.5 the velocity error falls to 0.014 of their variance, the model's reward sees the control cost, and the
+    run ended at 33.1 (all ten episodes 1000 steps; no curve point below 8.6) against BC's 30.1. One seed, as
+    issue 12 asks of the other environments; HalfCheetah and Hopper keep MOPO's NLL, where it was not the
+    failure, and so do the IRL agents built on this learner, where it has not been measured.
     """
 
+    ENV_BUDGETS: ClassVar[dict] = {"standard": {"Ant": {"dynamics.nll_beta": 0.5}}}
     BUDGETS: ClassVar[dict] = {
         **ComboConfig.BUDGETS,
         "standard": {

@@ -45,8 +45,9 @@ BOUNDS_WEIGHTS = get_args(BoundsWeight)
 BOUNDS_COEFFICIENT = 0.01
 """The weight of the log-variance bound term ``max_logvar - min_logvar`` per output (MBPO's)."""
 KEYLESS_DEFAULTS = {"precision": "float32", "holdout_score": "mean", "nll_beta": 0.0, "bounds_weight": "constant"}
-"""Fields added after ensembles were cached, left out of the cache key at these values so those ensembles keep
-their keys."""
+"""Fields added after ensembles were cached, whose defaults are the code before them: left out of the cache key at
+these values so those ensembles keep their keys, and filled in for run records made before them
+(``DynamicsConfig.ADDED_DEFAULTS``)."""
 CACHE_VERSION = 2
 """Part of every cache key; raised when the same key would train a different ensemble (2: weights drawn from the
 ensemble's own generator instead of the global RNG)."""
@@ -99,9 +100,10 @@ class DynamicsConfig:
     (error 0.98 of their variance; ``baselines.experiments.dynamics_outputs``). With 0.5 the same ensemble's
     holdout MSE fell from 1.271 to 0.046 and its velocity error to 0.014 of their variance (1.0: 0.051, 0.012).
     COMBO on it (ant-mixed, seed 0, standard budget; ``leaderboard/diagnostics/README.md``, ``dynamics-nll-beta/``)
-    ended at 33.1 (last five points 24.6, no collapse) where the standard record ended at -51.0 and BC scores
-    30.1; one seed, so the default stays MOPO's until more seeds are run. Its predicted
-    variances are not calibrated under the default bound term: see ``bounds_weight``."""
+    ended at 33.1 (last five points 24.6, no collapse) where the plain-NLL record ended at -51.0 and BC scores
+    30.1, so COMBO's ``standard`` budget sets 0.5 on Ant (``TrueRewardComboConfig``); the default stays MOPO's
+    everywhere else. Its predicted variances are not calibrated under the default bound term: see
+    ``bounds_weight``."""
 
     bounds_weight: BoundsWeight = "constant"
     """How the log-variance bound term weighs against the NLL. ``constant``: 0.01 per output whatever
@@ -119,6 +121,7 @@ class DynamicsConfig:
     With ``nll_beta`` weighting, the floor's balance is ``1 - error^2 / var = 0.01 * outputs / members``, as at
     beta 0 (``tests/test_dynamics.py``). Not yet measured on a trained ensemble, so the default stays."""
 
+    ADDED_DEFAULTS: ClassVar[dict] = KEYLESS_DEFAULTS
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
             ("members", "elites", "hidden", "layers", "batch_size", "holdout", "updates_per_epoch", "max_epochs"),

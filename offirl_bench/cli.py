@@ -213,13 +213,16 @@ def cmd_agents(args) -> None:
 
 def _show_agent(cls) -> None:
     from offirl_bench.agents import config_class
-    from offirl_bench.config import budgets_of, field_docs, leaf_values
+    from offirl_bench.config import budgets_of, env_budgets_of, field_docs, leaf_values
 
     docs = field_docs(config_class(cls))
     for key, default in leaf_values(config_class(cls)()).items():
         print(f"{key} = {default!r}\n    {docs.get(key, '')}")
+    per_env = env_budgets_of(config_class(cls))
     for budget, values in budgets_of(config_class(cls)).items():
         print(f"budget {budget}: {values or '(the defaults)'}")
+        for env, env_values in per_env.get(budget, {}).items():
+            print(f"budget {budget} on {env}: also {env_values}")
 
 
 def cmd_eval(args) -> None:

@@ -3,7 +3,9 @@
 A config dataclass documents each field with a docstring right below it (as
 CleanRL does); :func:`field_docs` reads those for ``offirl-bench agents --show``.
 Budgets are a class attribute ``BUDGETS = {"smoke": {...}, "standard": {...},
-"paper": {...}}`` mapping each budget to the fields it changes from the defaults.
+"paper": {...}}`` mapping each budget to the fields it changes from the defaults;
+``ENV_BUDGETS = {"standard": {"Ant": {...}}}`` adds the fields a budget sets for one
+environment family only (as the paper sets COMBO's beta per environment).
 Valid ranges are a class attribute ``BOUNDS = {"lr": POSITIVE, ...}`` (merged along
 the class's bases); every number must also be finite. A config is checked when it is
 made, before any work starts.
@@ -16,6 +18,7 @@ identities, ``agents --show``), and each is checked against its own class's boun
 from __future__ import annotations
 
 import ast
+import copy
 import dataclasses
 import difflib
 import inspect
@@ -71,14 +74,54 @@ def budgets_of(config_cls: type) -> dict[str, dict]:
     return dict(getattr(config_cls, "BUDGETS", dict.fromkeys(BUDGET_NAMES, {})))
 
 
-def make_config(config_cls: type, budget: str = "standard", overrides: list[str] | None = None):
-    """A config from a named budget plus ``key=value`` overrides, each value checked against its field's type."""
+def env_budgets_of(config_cls: type) -> dict[str, dict[str, dict]]:
+    """The fields each budget sets for one environment family only: ``{budget: {family: {field: value}}}``."""
+    return dict(getattr(config_cls, "ENV_BUDGETS", {}))
+
+
+def budget_values(config_cls: type, budget: str, env: str | None = None) -> dict:
+    """The fields a named budget sets, with those it sets for the environment family ``env`` (``Hopper``,
+    ``Ant``, ...; ``None``: none of the per-environment ones)."""
     budgets = budgets_of(config_cls)
     if budget not in budgets:
         raise UserError(f"unknown budget {budget!r} for {config_cls.__name__}; choose from {', '.join(budgets)}")
-    values = dict(budgets[budget])
+    return {**budgets[budget], **env_budgets_of(config_cls).get(budget, {}).get(env, {})}
+
+
+def make_config(config_cls: type, budget: str = "standard", overrides: list[str] | None = None, env: str | None = None):
+    """A config from a named budget (with its values for the environment family ``env``) plus ``key=value``
+    overrides, each value checked against its field's type."""
+    values = budget_values(config_cls, budget, env)
     values.update(parse_overrides(config_cls, overrides or []))
     return check_config(with_values(config_cls(), values))
+
+
+def added_defaults(config_cls: type, prefix: str = "") -> dict[str, object]:
+    """Fields added to the config after runs were made, whose default is what the code did before they existed,
+    by dotted name: a class attribute ``ADDED_DEFAULTS = {"field": default}`` of the class or its nested configs.
+    A record that lacks one of them ran with that default."""
+    types = typing.get_type_hints(config_cls)
+    defaults = {prefix + name: value for name, value in getattr(config_cls, "ADDED_DEFAULTS", {}).items()}
+    for f in dataclasses.fields(config_cls):
+        if isinstance(types[f.name], type) and dataclasses.is_dataclass(types[f.name]):
+            defaults.update(added_defaults(types[f.name], f"{prefix}{f.name}."))
+    return defaults
+
+
+def with_added_defaults(values: dict, config_cls: type) -> dict:
+    """A record's config ``values`` (as ``dataclasses.asdict`` wrote it) with each of ``config_cls``'s
+    :func:`added_defaults` that it lacks set to that default."""
+    values = copy.deepcopy(values)
+    for key, default in added_defaults(config_cls).items():
+        *heads, name = key.split(".")
+        nested = values
+        for head in heads:
+            nested = nested.get(head)
+            if not isinstance(nested, dict):
+                break
+        else:
+            nested.setdefault(name, default)
+    return values
 
 
 def leaf_fields(config_cls: type, prefix: str = "") -> dict[str, tuple[type, str, object]]:
@@ -211,9 +254,10 @@ def parse_value(key: str, raw: str, annotation) -> object:
     raise UserError(f"config key {key} has type {annotation}, which --set cannot parse")
 
 
-def config_identity(config, budget: str) -> dict:
-    """The fields that differ from the budget's own values: what makes a run a distinct leaderboard row."""
-    reference = leaf_values(make_config(type(config), budget))
+def config_identity(config, budget: str, env: str | None = None) -> dict:
+    """The fields that differ from the budget's own values for the environment family ``env``: what makes a run a
+    distinct leaderboard row."""
+    reference = leaf_values(make_config(type(config), budget, env=env))
     return {
         key: value
         for key, value in leaf_values(config).items()

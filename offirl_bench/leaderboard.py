@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from offirl_bench.agents import config_class, resolve_agent
-from offirl_bench.config import BOOKKEEPING_FIELDS, ablation_groups, budgets_of
+from offirl_bench.config import BOOKKEEPING_FIELDS, ablation_groups, budgets_of, env_budgets_of, with_added_defaults
 from offirl_bench.errors import UserError
 from offirl_bench.results import (
     data_mismatch,
@@ -54,14 +54,16 @@ def group_runs(records: list[dict]) -> dict[str, dict[str, list[dict]]]:
 
 
 def config_groups(runs: list[dict]) -> list[list[dict]]:
-    """Runs split by resolved config, compared field by dotted field, in order of first appearance. Bookkeeping
-    fields aside; a field only the newer record has (added to the config after the older was made) is not
-    compared, but when each record has fields the other lacks (a field renamed, moved into a nested config or
-    removed), the configs differ."""
+    """Runs split by resolved config, compared field by dotted field, in order of first appearance; a run joins a
+    group whose every run has its config. Bookkeeping fields aside. A field a record lacks takes the default it
+    was added with where the agent's config declares one (``ADDED_DEFAULTS``: the code before the field); any
+    other field only the newer record has is not compared, but when each record has fields the other lacks (a
+    field renamed, moved into a nested config or removed), the configs differ. Fields that the budget sets per
+    environment family (``ENV_BUDGETS``) are compared only between runs on the same family."""
     groups: list[list[dict]] = []
     for record in runs:
         for group in groups:
-            if _same_config(group[0]["config"], record["config"]):
+            if all(_same_config(member, record) for member in group):
                 group.append(record)
                 break
         else:
@@ -70,10 +72,24 @@ def config_groups(runs: list[dict]) -> list[list[dict]]:
 
 
 def _same_config(a: dict, b: dict) -> bool:
-    a, b = _leaves(a), _leaves(b)
-    if not (a.keys() <= b.keys() or b.keys() <= a.keys()):
+    (a_leaves, a_env_fields), (b_leaves, b_env_fields) = _comparable(a), _comparable(b)
+    if not (a_leaves.keys() <= b_leaves.keys() or b_leaves.keys() <= a_leaves.keys()):
         return False
-    return all(a[k] == b[k] for k in a.keys() & b.keys())
+    same_env = env_family(a["env_id"]) == env_family(b["env_id"])
+    skipped = set() if same_env else a_env_fields | b_env_fields
+    return all(a_leaves[k] == b_leaves[k] for k in (a_leaves.keys() & b_leaves.keys()) - skipped)
+
+
+def _comparable(record: dict) -> tuple[dict, set[str]]:
+    """The record's config leaves, with the fields added since it was made at their old defaults, and the fields
+    its budget sets per environment family (none where the agent no longer resolves)."""
+    try:
+        config_cls = config_class(resolve_agent(record.get("agent_spec", record["agent"])))
+    except UserError:
+        return _leaves(record["config"]), set()
+    per_env = env_budgets_of(config_cls).get(record["budget"], {})
+    env_fields = {key for values in per_env.values() for key in values}
+    return _leaves(with_added_defaults(record["config"], config_cls)), env_fields
 
 
 def _leaves(config: dict, prefix: str = "") -> dict:
@@ -366,12 +382,19 @@ def _standard_budgets(records: list[dict]) -> list[str]:
     lines = []
     for spec in sorted({record.get("agent_spec", record["agent"]) for record in records}):
         try:
-            values = budgets_of(config_class(resolve_agent(spec))).get("standard", {})
+            config_cls = config_class(resolve_agent(spec))
         except UserError:
             continue
-        shown = ", ".join(f"`{k}={v}`" for k, v in sorted(values.items())) or "its defaults"
-        lines.append(f"- `standard` for {spec}: {shown}.")
+        values = budgets_of(config_cls).get("standard", {})
+        per_env = env_budgets_of(config_cls).get("standard", {})
+        shown = _settings(values) or "its defaults"
+        on_envs = "".join(f"; on {env} also {_settings(v)}" for env, v in sorted(per_env.items()))
+        lines.append(f"- `standard` for {spec}: {shown}{on_envs}.")
     return ["What `standard` sets:", "", *lines, ""] if lines else []
+
+
+def _settings(values: dict) -> str:
+    return ", ".join(f"`{k}={v}`" for k, v in sorted(values.items()))
 
 
 def _budget_counts(records: list[dict]) -> str:

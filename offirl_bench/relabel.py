@@ -15,10 +15,11 @@ import shutil
 from pathlib import Path
 
 from offirl_bench.agents import config_class, resolve_agent
-from offirl_bench.config import check_config, config_from_dict, config_identity
+from offirl_bench.config import check_config, config_from_dict, config_identity, with_added_defaults
 from offirl_bench.errors import UserError
 from offirl_bench.results import read_record_file, record_path, run_label, write_record
 from offirl_bench.runner import agent_name
+from offirl_bench.tasks import env_family
 
 LOCAL_ONLY = ("*.pt", "run.lock", "tensorboard", "*.tmp", "eval.log")
 """What of a run's folder is not copied: weights, checkpoints and the lock stay with the original run."""
@@ -42,7 +43,7 @@ def plan_relabelling(record_file: Path, out_dir: Path) -> Relabelling:
     record = read_record(record_file)
     spec = record.get("agent_spec", record["agent"])
     config = config_of_record(record, config_class(resolve_agent(spec)), record_file)
-    identity = config_identity(config, record["budget"])
+    identity = config_identity(config, record["budget"], env_family(record["env_id"]))
     label = run_label(agent_name(spec), record["budget"], identity)
     if label == record.get("label", record["agent"]):
         raise UserError(f"{record_file}: its row is {label} under today's budgets too; nothing to relabel")
@@ -74,11 +75,12 @@ def read_record(path: Path) -> dict:
 def config_of_record(record: dict, config_cls: type, path: Path):
     """The record's resolved config as a ``config_cls``; a one-line error unless its fields are exactly the
     class's fields now (a field added since the run would otherwise take today's default, which the run may not
-    have had)."""
+    have had), apart from fields added with a default that is the code before them (:func:`with_added_defaults`)."""
+    values = with_added_defaults(record["config"], config_cls)
     try:
-        config = config_from_dict(config_cls, record["config"])
+        config = config_from_dict(config_cls, values)
     except TypeError as exc:
         raise UserError(f"{path}: its config does not fit {config_cls.__name__} today ({exc})") from None
-    if json.loads(json.dumps(dataclasses.asdict(config))) != record["config"]:
+    if json.loads(json.dumps(dataclasses.asdict(config))) != values:
         raise UserError(f"{path}: its config lacks fields {config_cls.__name__} has today, so its row is unknown")
     return check_config(config)

@@ -43,7 +43,7 @@ from offirl_bench.results import (
     write_record,
 )
 from offirl_bench.reward_quality import reward_quality
-from offirl_bench.tasks import get_task
+from offirl_bench.tasks import env_family, get_task
 
 
 @dataclass
@@ -90,10 +90,17 @@ def plan(request: RunRequest) -> RunPlan:
     """Resolve a request's task, agent and config (each a one-line error when wrong) and its record's path."""
     task = get_task(request.task)
     agent_cls = resolve_agent(request.agent)
-    config = make_config(config_class(agent_cls), request.budget, request.overrides)
-    label = run_label(agent_name(request.agent), request.budget, config_identity(config, request.budget))
+    config = task_config(agent_cls, task, request.budget, request.overrides)
+    identity = config_identity(config, request.budget, env_family(task.env_id))
+    label = run_label(agent_name(request.agent), request.budget, identity)
     path = record_path(request.out_dir, task.id, label, request.seed)
     return RunPlan(task, agent_cls, config, label, path, curve_interval(request, config))
+
+
+def task_config(agent_cls: type, task, budget: str = "standard", overrides: list[str] | None = None):
+    """The agent's config for ``task``: the budget, with its values for the task's environment family, plus
+    ``key=value`` overrides."""
+    return make_config(config_class(agent_cls), budget, overrides, env_family(task.env_id))
 
 
 def run(request: RunRequest) -> tuple[Path, dict]:
@@ -175,7 +182,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         "seed": request.seed,
         "budget": request.budget,
         "config": dataclasses.asdict(config),
-        "config_identity": config_identity(config, request.budget),
+        "config_identity": config_identity(config, request.budget, env_family(task.env_id)),
         "uses_true_reward": true_reward,
         "env_id": task.env_id,
         "datasets": checksums,

@@ -359,6 +359,40 @@ def test_a_run_whose_set_values_a_budget_adopts_is_relabelled_into_that_row(tiny
     assert json.loads(target.read_text()) == after
 
 
+def test_a_record_made_before_a_field_was_added_is_relabelled_with_the_field_s_old_default(
+    tiny_suite, tmp_path, monkeypatch, capsys
+):
+    from baselines.bc import BCConfig
+
+    old = tmp_path / "old"
+    assert run_cli("eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "smoke", "--out", old) == 0
+    made = old / "hopper-mixed" / "bc@smoke" / "seed-0.json"
+    record = json.loads(made.read_text())
+    lacking = {**record, "label": "bc@smoke+hidden=8", "config": dict(record["config"])}
+    lacking["config"].pop("hidden")
+    source = tmp_path / "before" / "seed-0.json"
+    source.parent.mkdir()
+    source.write_text(json.dumps(lacking))
+    assert run_cli("relabel", source, "--out", tmp_path / "new") == 2
+    assert "lacks fields" in capsys.readouterr().err
+    monkeypatch.setattr(BCConfig, "ADDED_DEFAULTS", {"hidden": 8}, raising=False)
+    monkeypatch.setitem(BCConfig.BUDGETS, "smoke", {**BCConfig.BUDGETS["smoke"], "hidden": 8})
+    assert run_cli("relabel", source, "--out", tmp_path / "new") == 0
+    after = json.loads((tmp_path / "new" / "hopper-mixed" / "bc@smoke" / "seed-0.json").read_text())
+    assert after["config"] == lacking["config"], "the record's config is copied as it was written"
+
+
+def test_a_budget_s_value_for_the_task_s_environment_is_in_the_config_and_not_in_the_row(
+    tiny_suite, tmp_path, monkeypatch
+):
+    from baselines.bc import BCConfig
+
+    monkeypatch.setattr(BCConfig, "ENV_BUDGETS", {"smoke": {"Hopper": {"hidden": 8}}}, raising=False)
+    assert run_cli("eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "smoke", "--out", tmp_path) == 0
+    record = json.loads((tmp_path / "hopper-mixed" / "bc@smoke" / "seed-0.json").read_text())
+    assert record["config"]["hidden"] == 8 and record["config_identity"] == {}
+
+
 def test_relabel_refuses_what_it_cannot_place_in_one_line(tiny_suite, tmp_path, capsys):
     assert run_cli("eval", "--agent", "bc", "--task", "hopper-mixed", "--budget", "smoke", "--out", tmp_path) == 0
     record = json.loads((tmp_path / "hopper-mixed" / "bc@smoke" / "seed-0.json").read_text())

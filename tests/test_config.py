@@ -1,11 +1,11 @@
 """Budgets and type-checked overrides."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 import pytest
 
-from offirl_bench.config import config_identity, field_docs, make_config
+from offirl_bench.config import added_defaults, config_identity, field_docs, make_config
 from offirl_bench.errors import UserError
 
 
@@ -59,6 +59,60 @@ def test_identity_is_what_differs_from_the_budget():
     config = make_config(ToyConfig, "paper", ["rate=0.1"])
     assert config_identity(config, "paper") == {"rate": 0.1}
     assert config_identity(make_config(ToyConfig, "paper"), "paper") == {}
+
+
+@dataclass
+class ToyEnvConfig(ToyConfig):
+    """A config whose standard budget sets a field on one environment family only."""
+
+    ENV_BUDGETS: ClassVar[dict] = {"standard": {"Ant": {"rate": 0.9}}}
+
+
+def test_a_budget_s_environment_values_apply_on_that_environment_only_and_under_overrides():
+    assert make_config(ToyEnvConfig, "standard", env="Ant").rate == 0.9
+    assert make_config(ToyEnvConfig, "standard", env="Hopper").rate == 0.5
+    assert make_config(ToyEnvConfig, "standard").rate == 0.5
+    assert make_config(ToyEnvConfig, "paper", env="Ant").rate == 0.5, "only the budget that names them"
+    assert make_config(ToyEnvConfig, "standard", ["rate=0.1"], env="Ant").rate == 0.1
+
+
+def test_identity_on_an_environment_is_what_differs_from_the_budget_there():
+    on_ant = make_config(ToyEnvConfig, "standard", env="Ant")
+    assert config_identity(on_ant, "standard", "Ant") == {}
+    assert config_identity(on_ant, "standard", "Hopper") == {"rate": 0.9}
+    plain = make_config(ToyEnvConfig, "standard", ["rate=0.5"], env="Ant")
+    assert config_identity(plain, "standard", "Ant") == {"rate": 0.5}
+
+
+@dataclass
+class ToyInnerConfig:
+    """A nested config with a field added after runs were made."""
+
+    width: int = 4
+    """A width."""
+    form: str = "old"
+    """A field added later, whose default is the code before it."""
+
+    ADDED_DEFAULTS: ClassVar[dict] = {"form": "old"}
+
+
+@dataclass
+class ToyNestedConfig:
+    """A config with a nested one."""
+
+    top: int = 1
+    """A field added later at the top."""
+    inner: ToyInnerConfig = field(default_factory=ToyInnerConfig)
+    """The nested config."""
+
+    ADDED_DEFAULTS: ClassVar[dict] = {"top": 1}
+
+
+def test_added_defaults_are_gathered_by_dotted_name_from_nested_configs():
+    from baselines.combo import ComboConfig
+
+    assert added_defaults(ToyNestedConfig) == {"top": 1, "inner.form": "old"}
+    assert added_defaults(ComboConfig)["dynamics.bounds_weight"] == "constant"
 
 
 def test_field_docs_are_read_from_the_source():

@@ -114,6 +114,22 @@ def test_a_field_moved_into_a_nested_config_makes_a_row_of_its_own(tmp_path):
     assert "| combo [config 2] | 40.0 ± 10.0 (n=2) |" in text
 
 
+def test_a_field_a_budget_sets_per_environment_splits_a_row_only_on_that_environment(tmp_path):
+    results = tmp_path / "results"
+    plain, beta = (
+        {"updates": 100, "dynamics": {"lr": 1e-3, "nll_beta": 0.0}},
+        {"updates": 100, "dynamics": {"lr": 1e-3, "nll_beta": 0.5}},
+    )
+    write_run(results, "combo", "hopper-medium", 0, 80.0, config=plain)
+    write_run(results, "combo", "ant-mixed", 0, 30.0, config=beta)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    assert "[config" not in text, "COMBO's standard sets nll_beta on Ant only: one row"
+    before = {"updates": 100, "dynamics": {"lr": 1e-3}}  # made before nll_beta existed: it ran at 0
+    write_run(results, "combo", "ant-mixed", 1, -50.0, config=before)
+    text = build_leaderboard(results, tmp_path / "board").read_text()
+    assert "| combo [config 1] | 30.0 (n=1) |" in text and "| combo [config 2] | -50.0 (n=1) |" in text
+
+
 def test_curves_get_a_figure_per_task_and_the_best_of_run_table(tmp_path):
     results = tmp_path / "results"
     for seed in range(3):

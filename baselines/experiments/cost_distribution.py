@@ -15,11 +15,11 @@ import torch
 from baselines.common import data_dims
 from baselines.cost import LearnedCost
 from offirl_bench.agents import resolve_agent
-from offirl_bench.config import make_config
 from offirl_bench.data import load_offline_data, read_transitions
 from offirl_bench.evaluate import SATURATED_COST
 from offirl_bench.logger import Logger
 from offirl_bench.reward_quality import reward_quality
+from offirl_bench.runner import task_config
 from offirl_bench.tasks import get_task
 
 
@@ -27,7 +27,7 @@ def main(agent_name: str, task_id: str, overrides: list[str]) -> None:
     """Learn the cost as the agent's ``fit`` would (ORIL and TGR: ``cost_loss``), then report it."""
     torch.set_num_threads(1)
     task, cls = get_task(task_id), resolve_agent(agent_name)
-    agent = cls(make_config(cls.Config, "standard", overrides), seed=0, device="cpu")
+    agent = cls(task_config(cls, task, "standard", overrides), seed=0, device="cpu")
     data = load_offline_data(task)
     generator = agent.make_generator()
     agent.learned_cost = LearnedCost(data_dims(data), agent.config, generator)

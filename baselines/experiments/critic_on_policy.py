@@ -26,10 +26,10 @@ from baselines.combo import sac_config
 from baselines.common import data_dims
 from baselines.cost import LearnedCost
 from offirl_bench.agents import resolve_agent
-from offirl_bench.config import make_config
 from offirl_bench.data import load_offline_data
 from offirl_bench.envs import make_env
 from offirl_bench.nn import EnsembleMLP
+from offirl_bench.runner import task_config
 from offirl_bench.sac import SAC
 from offirl_bench.tasks import get_task
 
@@ -104,7 +104,7 @@ def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: li
     """The acting policy (and learned cost) of a model-based agent's checkpoint, at ``budget`` plus ``overrides``;
     prints the update count it was saved at."""
     cls = resolve_agent(agent_name)
-    agent = cls(make_config(cls.Config, budget, overrides), seed=0, device="cpu")
+    agent = cls(task_config(cls, task, budget, overrides), seed=0, device="cpu")
     agent.dims, generator = data_dims(load_offline_data(task)), agent.make_generator()
     agent.build(agent.dims, generator)
     state = torch.load(checkpoint, map_location="cpu", weights_only=True)["agent"]

@@ -26,10 +26,10 @@ from baselines.dynamics import DynamicsEnsemble, cache_path, cached_dynamics, en
 from baselines.mujoco_state import DROPPED_POSITIONS
 from baselines.termination import termination_fn
 from offirl_bench.agents import resolve_agent, uses_true_reward
-from offirl_bench.config import make_config
 from offirl_bench.data import load_offline_data
 from offirl_bench.envs import make_env
 from offirl_bench.nn import descend, init_parameters, mlp
+from offirl_bench.runner import task_config
 from offirl_bench.tasks import env_family, get_task
 from offirl_bench.threads import ProgressBar
 
@@ -156,7 +156,7 @@ def main(
     ``mse_updates`` the plain network's errors beside it; with ``train``, train and cache a missing ensemble."""
     torch.set_num_threads(1)
     task, cls = get_task(task_id), resolve_agent(agent_name)
-    config = make_config(cls.Config, budget, overrides)
+    config = task_config(cls, task, budget, overrides)
     with_reward = uses_true_reward(cls)
     data = load_offline_data(task, with_rewards=with_reward).all()
     model, report = agent_ensemble(data, task.env_id, config.dynamics, with_reward, seed, train)
