@@ -133,16 +133,10 @@ class DynamicsConfig:
     }
 
     def __post_init__(self):
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"dynamics precision must be one of {', '.join(PRECISIONS)}, not {self.precision!r}")
-        if self.holdout_score not in HOLDOUT_SCORES:
-            raise ValueError(
-                f"dynamics holdout_score must be one of {', '.join(HOLDOUT_SCORES)}, not {self.holdout_score!r}"
-            )
-        if self.bounds_weight not in BOUNDS_WEIGHTS:
-            raise ValueError(
-                f"dynamics bounds_weight must be one of {', '.join(BOUNDS_WEIGHTS)}, not {self.bounds_weight!r}"
-            )
+        choices = {"precision": PRECISIONS, "holdout_score": HOLDOUT_SCORES, "bounds_weight": BOUNDS_WEIGHTS}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"dynamics {name} must be one of {', '.join(allowed)}, not {getattr(self, name)!r}")
 
 
 class DynamicsEnsemble(nn.Module):
@@ -329,10 +323,11 @@ def cache_dir() -> Path:
 
 def cache_path(data: Transitions, env_id: str, config: DynamicsConfig, with_reward: bool, seed: int) -> Path:
     """Where the ensemble trained on (data, seed, config) is cached, whether or not it is there yet."""
+    fields = dataclasses.asdict(config)
+    if config.nll_beta == 0:
+        fields["bounds_weight"] = "constant"  # both bound weights are the same term at beta 0: the same ensemble
     identity = {
-        name: value
-        for name, value in dataclasses.asdict(config).items()
-        if name not in KEYLESS_DEFAULTS or KEYLESS_DEFAULTS[name] != value
+        name: value for name, value in fields.items() if name not in KEYLESS_DEFAULTS or KEYLESS_DEFAULTS[name] != value
     }
     key = hashlib.sha256(
         json.dumps(
@@ -380,12 +375,26 @@ def cached_dynamics(
     cached = read_cached_dynamics(path, data, config, with_reward, device) if use_cache else None
     if cached is not None:
         return cached
+    return train_and_cache_dynamics(path if use_cache else None, data, config, with_reward, seed, device, logger)
+
+
+def train_and_cache_dynamics(
+    path: Path | None,
+    data: Transitions,
+    config: DynamicsConfig,
+    with_reward: bool,
+    seed: int,
+    device: torch.device,
+    logger=None,
+) -> tuple[DynamicsEnsemble, dict]:
+    """Train the ensemble for (data, seed, config), with a progress bar where ``logger`` gives one, and save it to
+    ``path`` (its :func:`cache_path`; ``None``: not saved)."""
     total = config.max_epochs * config.updates_per_epoch
     bar = logger.progress(total, "dynamics ensemble") if logger is not None else None
     model, report = train_dynamics(data, config, with_reward, seed, device, bar)
     if bar is not None:
         bar.close()
-    if use_cache:
+    if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_torch_atomically({"state": model.state_dict(), "report": report}, path)
     return model, {**report, "cached": False}

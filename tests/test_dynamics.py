@@ -154,6 +154,8 @@ def test_fields_added_later_keep_the_cache_key_of_the_ensembles_cached_before_th
     for change in changes:
         other = cache_path(data, "Hopper-v5", dataclasses.replace(config, **change), False, 0)
         assert other.name != "Hopper-v5-e1a6e0e09dffae50e99a.pt"
+    same = cache_path(data, "Hopper-v5", dataclasses.replace(config, bounds_weight="nll_beta"), False, 0)
+    assert same.name == "Hopper-v5-e1a6e0e09dffae50e99a.pt", "at nll_beta 0 both bound weights train one ensemble"
 
 
 def test_the_report_records_the_holdout_score_the_run_stopped_on():

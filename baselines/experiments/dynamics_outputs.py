@@ -22,7 +22,13 @@ import types
 import numpy as np
 import torch
 
-from baselines.dynamics import DynamicsEnsemble, cache_path, cached_dynamics, ensemble_targets, read_cached_dynamics
+from baselines.dynamics import (
+    DynamicsEnsemble,
+    cache_path,
+    ensemble_targets,
+    read_cached_dynamics,
+    train_and_cache_dynamics,
+)
 from baselines.mujoco_state import DROPPED_POSITIONS
 from baselines.termination import termination_fn
 from offirl_bench.agents import resolve_agent, uses_true_reward
@@ -134,13 +140,14 @@ def reward_by_action_size(model: DynamicsEnsemble, data, rng: np.random.Generato
 def agent_ensemble(data, env_id: str, config, with_reward: bool, seed: int, train: bool):
     """The cached ensemble and its report for (data, config, seed); where it is missing, trained and cached if
     ``train``, else a one-line exit."""
-    cached = read_cached_dynamics(cache_path(data, env_id, config, with_reward, seed), data, config, with_reward, CPU)
+    path = cache_path(data, env_id, config, with_reward, seed)
+    cached = read_cached_dynamics(path, data, config, with_reward, CPU)
     if cached is not None:
         return cached
     if not train:
         raise SystemExit(f"dynamics_outputs: no readable cached ensemble for {env_id} seed {seed} (--train trains it)")
     bars = types.SimpleNamespace(progress=lambda total, desc: ProgressBar(total=total, desc=desc, mininterval=30))
-    return cached_dynamics(data, env_id, config, with_reward, seed, CPU, logger=bars)
+    return train_and_cache_dynamics(path, data, config, with_reward, seed, CPU, logger=bars)
 
 
 def main(
