@@ -194,3 +194,17 @@ def test_only_combo_rolls_out_from_the_episode_starts_in_the_standard_budget():
     for agent in ("oril", "tgr", "cameron"):
         learner = make_config(resolve_agent(agent).Config, "standard").learner
         assert learner.rollout_start_share == 0.0 and learner.conservative_start_rollouts
+
+
+def test_combo_s_standard_run_on_ant_uses_beta_nll_under_its_plain_row_name(tmp_path):
+    from offirl_bench.runner import RunRequest, plan
+
+    on_ant = plan(RunRequest(agent="combo", task="ant-mixed", out_dir=tmp_path))
+    assert on_ant.config.dynamics.nll_beta == 0.5 and on_ant.label == "combo"
+    on_hopper = plan(RunRequest(agent="combo", task="hopper-medium", out_dir=tmp_path))
+    assert on_hopper.config.dynamics.nll_beta == 0.0 and on_hopper.label == "combo"
+    plain_on_ant = plan(
+        RunRequest(agent="combo", task="ant-mixed", overrides=["dynamics.nll_beta=0"], out_dir=tmp_path)
+    )
+    assert plain_on_ant.label == "combo+dynamics.nll_beta=0"
+    assert plan(RunRequest(agent="cameron", task="ant-mixed", out_dir=tmp_path)).config.dynamics.nll_beta == 0.0
