@@ -266,9 +266,11 @@ class TrueRewardComboConfig(ComboConfig):
     ``leaderboard/diagnostics/combo-ant-plain-nll/``) by pressing its actions to the bounds, where the model pays
     +0.9 per step and the simulator -1.9 to -2.8; a 30-epoch ensemble collapses as well (-65.1). With beta-NLL
     at 0.5 the velocity error falls to 0.014 of their variance, the model's reward sees the control cost, and the
-    run ended at 33.1 (all ten episodes 1000 steps; no curve point below 8.6) against BC's 30.1. One seed, as
-    issue 12 asks of the other environments; HalfCheetah and Hopper keep MOPO's NLL, where it was not the
-    failure, and so do the IRL agents built on this learner, where it has not been measured.
+    run ended at 33.1 (all ten episodes 1000 steps; no curve point below 8.6) against BC's 30.1. Seeds 1 and 2,
+    run under the setting afterwards, ended at 17.8 and 32.4 with no collapse (every curve point of the three
+    seeds between 3.7 and 33.1): 27.7 ± 7.1 over three seeds, level with BC (30.1 ± 12.0). HalfCheetah and
+    Hopper keep MOPO's NLL, where it was not the failure, and so do the IRL agents built on this learner, where
+    it has not been measured.
     """
 
     ENV_BUDGETS: ClassVar[dict] = {"standard": {"Ant": {"dynamics.nll_beta": 0.5}}}
