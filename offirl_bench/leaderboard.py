@@ -60,36 +60,37 @@ def config_groups(runs: list[dict]) -> list[list[dict]]:
     other field only the newer record has is not compared, but when each record has fields the other lacks (a
     field renamed, moved into a nested config or removed), the configs differ. Fields that the budget sets per
     environment family (``ENV_BUDGETS``) are compared only between runs on the same family."""
-    groups: list[list[dict]] = []
-    for record in runs:
+    views = [_comparable(record) for record in runs]  # resolved once per record, compared pairwise
+    groups: list[list[int]] = []
+    for i, view in enumerate(views):
         for group in groups:
-            if all(_same_config(member, record) for member in group):
-                group.append(record)
+            if all(_same_config(views[j], view) for j in group):
+                group.append(i)
                 break
         else:
-            groups.append([record])
-    return groups
+            groups.append([i])
+    return [[runs[i] for i in group] for group in groups]
 
 
-def _same_config(a: dict, b: dict) -> bool:
-    (a_leaves, a_env_fields), (b_leaves, b_env_fields) = _comparable(a), _comparable(b)
+def _same_config(a: tuple[dict, set[str], str], b: tuple[dict, set[str], str]) -> bool:
+    (a_leaves, a_env_fields, a_env), (b_leaves, b_env_fields, b_env) = a, b
     if not (a_leaves.keys() <= b_leaves.keys() or b_leaves.keys() <= a_leaves.keys()):
         return False
-    same_env = env_family(a["env_id"]) == env_family(b["env_id"])
-    skipped = set() if same_env else a_env_fields | b_env_fields
+    skipped = set() if a_env == b_env else a_env_fields | b_env_fields
     return all(a_leaves[k] == b_leaves[k] for k in (a_leaves.keys() & b_leaves.keys()) - skipped)
 
 
-def _comparable(record: dict) -> tuple[dict, set[str]]:
-    """The record's config leaves, with the fields added since it was made at their old defaults, and the fields
-    its budget sets per environment family (none where the agent no longer resolves)."""
+def _comparable(record: dict) -> tuple[dict, set[str], str]:
+    """The record's config leaves, with the fields added since it was made at their old defaults; the fields its
+    budget sets per environment family (none where the agent no longer resolves); and its environment family."""
+    env = env_family(record["env_id"])
     try:
         config_cls = config_class(resolve_agent(record.get("agent_spec", record["agent"])))
     except UserError:
-        return _leaves(record["config"]), set()
+        return _leaves(record["config"]), set(), env
     per_env = env_budgets_of(config_cls).get(record["budget"], {})
     env_fields = {key for values in per_env.values() for key in values}
-    return _leaves(with_added_defaults(record["config"], config_cls)), env_fields
+    return _leaves(with_added_defaults(record["config"], config_cls)), env_fields, env
 
 
 def _leaves(config: dict, prefix: str = "") -> dict:
