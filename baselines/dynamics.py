@@ -44,10 +44,6 @@ BoundsWeight = Literal["constant", "nll_beta"]
 BOUNDS_WEIGHTS = get_args(BoundsWeight)
 BOUNDS_COEFFICIENT = 0.01
 """The weight of the log-variance bound term ``max_logvar - min_logvar`` per output (MBPO's)."""
-KEYLESS_DEFAULTS = {"precision": "float32", "holdout_score": "mean", "nll_beta": 0.0, "bounds_weight": "constant"}
-"""Fields added after ensembles were cached, whose defaults are the code before them: left out of the cache key at
-these values so those ensembles keep their keys, and filled in for run records made before them
-(``DynamicsConfig.ADDED_DEFAULTS``)."""
 CACHE_VERSION = 2
 """Part of every cache key; raised when the same key would train a different ensemble (2: weights drawn from the
 ensemble's own generator instead of the global RNG)."""
@@ -124,7 +120,14 @@ class DynamicsConfig:
     the reward are fitted as well as under ``constant``, but the contact forces are left unfitted again (error
     0.99 of their variance against 0.58). No run has used it yet, so the default stays."""
 
-    ADDED_DEFAULTS: ClassVar[dict] = KEYLESS_DEFAULTS
+    ADDED_DEFAULTS: ClassVar[dict] = {
+        "precision": "float32",
+        "holdout_score": "mean",
+        "nll_beta": 0.0,
+        "bounds_weight": "constant",
+    }
+    """Fields added after ensembles were cached, whose defaults are the code before them: left out of the cache
+    key at these values, so those ensembles keep their keys, and filled in for run records made before them."""
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
             ("members", "elites", "hidden", "layers", "batch_size", "holdout", "updates_per_epoch", "max_epochs"),
@@ -329,9 +332,8 @@ def cache_path(data: Transitions, env_id: str, config: DynamicsConfig, with_rewa
     fields = dataclasses.asdict(config)
     if config.nll_beta == 0:
         fields["bounds_weight"] = "constant"  # both bound weights are the same term at beta 0: the same ensemble
-    identity = {
-        name: value for name, value in fields.items() if name not in KEYLESS_DEFAULTS or KEYLESS_DEFAULTS[name] != value
-    }
+    added = DynamicsConfig.ADDED_DEFAULTS
+    identity = {name: value for name, value in fields.items() if name not in added or added[name] != value}
     key = hashlib.sha256(
         json.dumps(
             {

@@ -75,12 +75,13 @@ def seed_everything(seed: int) -> None:
 
 @dataclass(frozen=True)
 class RunPlan:
-    """A request resolved and checked before any work: the task, the agent class, its config, the row label and
-    where the record goes."""
+    """A request resolved and checked before any work: the task, the agent class, its config, the config's
+    identity (the fields that differ from the budget), the row label and where the record goes."""
 
     task: object
     agent_cls: type
     config: object
+    identity: dict
     label: str
     path: Path
     eval_every: int
@@ -94,7 +95,7 @@ def plan(request: RunRequest) -> RunPlan:
     identity = config_identity(config, request.budget, env_family(task.env_id))
     label = run_label(agent_name(request.agent), request.budget, identity)
     path = record_path(request.out_dir, task.id, label, request.seed)
-    return RunPlan(task, agent_cls, config, label, path, curve_interval(request, config))
+    return RunPlan(task, agent_cls, config, identity, label, path, curve_interval(request, config))
 
 
 def task_config(agent_cls: type, task, budget: str = "standard", overrides: list[str] | None = None):
@@ -182,7 +183,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         "seed": request.seed,
         "budget": request.budget,
         "config": dataclasses.asdict(config),
-        "config_identity": config_identity(config, request.budget, env_family(task.env_id)),
+        "config_identity": planned.identity,
         "uses_true_reward": true_reward,
         "env_id": task.env_id,
         "datasets": checksums,
