@@ -144,6 +144,15 @@ class DynamicsConfig:
             if getattr(self, name) not in allowed:
                 raise ValueError(f"dynamics {name} must be one of {', '.join(allowed)}, not {getattr(self, name)!r}")
 
+    def cache_identity(self) -> dict:
+        """The fields that name the ensemble this config trains: all but the added ones at their old defaults,
+        with ``bounds_weight`` read as ``constant`` at ``nll_beta=0``, where both weights are the same term."""
+        fields = dataclasses.asdict(self)
+        if self.nll_beta == 0:
+            fields["bounds_weight"] = "constant"
+        added = self.ADDED_DEFAULTS
+        return {name: value for name, value in fields.items() if name not in added or added[name] != value}
+
 
 class DynamicsEnsemble(nn.Module):
     """Gaussian MLP ensemble predicting ``(s' - s, r)`` (or ``s' - s`` alone) from ``(s, a)``."""
@@ -329,16 +338,11 @@ def cache_dir() -> Path:
 
 def cache_path(data: Transitions, env_id: str, config: DynamicsConfig, with_reward: bool, seed: int) -> Path:
     """Where the ensemble trained on (data, seed, config) is cached, whether or not it is there yet."""
-    fields = dataclasses.asdict(config)
-    if config.nll_beta == 0:
-        fields["bounds_weight"] = "constant"  # both bound weights are the same term at beta 0: the same ensemble
-    added = DynamicsConfig.ADDED_DEFAULTS
-    identity = {name: value for name, value in fields.items() if name not in added or added[name] != value}
     key = hashlib.sha256(
         json.dumps(
             {
                 "data": data_fingerprint(data),
-                "config": identity,
+                "config": config.cache_identity(),
                 "reward": with_reward,
                 "seed": seed,
                 "version": CACHE_VERSION,
