@@ -118,7 +118,9 @@ class DynamicsConfig:
     beta 0 (``tests/test_dynamics.py``). Trained on ant-mixed (seed 0, beta 0.5): a sampled step ends the
     episode in 0.42% of ``D``'s rows (data 0.32%), the torso height's noise std is 0.020, and the velocities and
     the reward are fitted as well as under ``constant``, but the contact forces are left unfitted again (error
-    0.99 of their variance against 0.58). No run has used it yet, so the default stays."""
+    0.99 of their variance against 0.58). COMBO on it (ant-mixed, seed 0; ``leaderboard/diagnostics/README.md``,
+    ``dynamics-nll-beta/``): rollouts of 36-58 steps where the constant term's end after 7, but final 29.0, last
+    five 22.8 and curve mean 14.8, against 33.1, 24.6 and 21.6 on the constant term; so the default stays."""
 
     ADDED_DEFAULTS: ClassVar[dict] = {
         "precision": "float32",
