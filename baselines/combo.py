@@ -174,7 +174,19 @@ class ComboConfig:
     on 2 quiet cores. On its final
     policy, which falls after 12 steps, the critics read 252-379 where the realised return is 7 to -0.65
     (``baselines.experiments.critic_on_policy``).
+
+    On Ant the ``standard`` budget also sets ``dynamics.nll_beta=0.5`` (beta-NLL; a per-environment setting, as
+    the paper's beta is) for every agent on this learner, so that CAMERON still differs from ORIL and TGR in its
+    cost alone. With MOPO's plain NLL the Ant ensemble leaves the joint-velocity changes unfitted (error 0.98 of
+    their variance; 0.014 at beta 0.5) and misses the control cost. The policies learnt on it: COMBO (true
+    reward) collapsed to -51.0 and reached 27.7 ± 7.1 over three seeds with beta 0.5
+    (:class:`TrueRewardComboConfig`); CAMERON (seed 0) ended at 4.5 (last five curve points 6.6, best 17.1), and
+    with beta 0.5 at 27.8 (last five 29.1, best 30.7 at 90k, every final episode 1000 steps), where BC scores
+    30.1 ± 12.0 (``leaderboard/diagnostics/README.md``, ``dynamics-nll-beta/``). ORIL and TGR have no Ant runs.
+    HalfCheetah and Hopper keep MOPO's NLL, where it was not the failure.
     """
+
+    ENV_BUDGETS: ClassVar[dict] = {"standard": {"Ant": {"dynamics.nll_beta": 0.5}}}
 
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     """The COMBO learner (``learner.lr``, ``learner.beta``, ...)."""
@@ -259,21 +271,20 @@ class TrueRewardComboConfig(ComboConfig):
     ``leaderboard/results/``), and fresh seeds 3 and 4, run after the fields were chosen, at 85.9 and 36.1. The
     records of the shared standard moved to ``leaderboard/diagnostics/combo-uniform-starts/``.
 
-    On Ant the ``standard`` budget also sets ``dynamics.nll_beta=0.5`` (a per-environment setting, as the paper's
-    beta is). Why (COMBO, ant-mixed, seed 0; ``leaderboard/diagnostics/README.md``, ``ant-mixed``): with MOPO's
-    plain NLL the ensemble leaves Ant's joint-velocity changes unfitted (error 0.98 of their variance) and misses
-    the control cost, and the policy learnt on it collapses to -51.0 (now
+    On Ant the ``standard`` budget also sets ``dynamics.nll_beta=0.5``, as :class:`ComboConfig`'s does for every
+    agent on this learner. Why (COMBO, ant-mixed, seed 0; ``leaderboard/diagnostics/README.md``, ``ant-mixed``):
+    with MOPO's plain NLL the ensemble leaves Ant's joint-velocity changes unfitted (error 0.98 of their
+    variance) and misses the control cost, and the policy learnt on it collapses to -51.0 (now
     ``leaderboard/diagnostics/combo-ant-plain-nll/``) by pressing its actions to the bounds, where the model pays
     +0.9 per step and the simulator -1.9 to -2.8; a 30-epoch ensemble collapses as well (-65.1). With beta-NLL
     at 0.5 the velocity error falls to 0.014 of their variance, the model's reward sees the control cost, and the
     run ended at 33.1 (all ten episodes 1000 steps; no curve point below 8.6) against BC's 30.1. Seeds 1 and 2,
     run under the setting afterwards, ended at 17.8 and 32.4 with no collapse (every curve point of the three
-    seeds between 3.7 and 33.1): 27.7 ± 7.1 over three seeds, level with BC (30.1 ± 12.0). HalfCheetah and
-    Hopper keep MOPO's NLL, where it was not the failure, and so do the IRL agents built on this learner, where
-    it has not been measured.
+    seeds between 3.7 and 33.1): 27.7 ± 7.1 over three seeds, level with BC (30.1 ± 12.0). The weighted bound
+    term (``dynamics.bounds_weight=nll_beta``) lengthens the model rollouts from 7 to 36-58 steps and does not
+    help (seed 0: 29.0, last five 22.8), so the Ant setting keeps MBPO's constant term.
     """
 
-    ENV_BUDGETS: ClassVar[dict] = {"standard": {"Ant": {"dynamics.nll_beta": 0.5}}}
     BUDGETS: ClassVar[dict] = {
         **ComboConfig.BUDGETS,
         "standard": {

@@ -97,8 +97,9 @@ class DynamicsConfig:
     holdout MSE fell from 1.271 to 0.046 and its velocity error to 0.014 of their variance (1.0: 0.051, 0.012).
     COMBO on it (ant-mixed, seed 0, standard budget; ``leaderboard/diagnostics/README.md``, ``dynamics-nll-beta/``)
     ended at 33.1 (last five points 24.6, no collapse) where the plain-NLL record ended at -51.0 and BC scores
-    30.1, so COMBO's ``standard`` budget sets 0.5 on Ant (``TrueRewardComboConfig``; seeds 1 and 2 then ended at
-    17.8 and 32.4); the default stays MOPO's everywhere else. Its predicted variances are not calibrated under
+    30.1, so the model-based agents' ``standard`` budget sets 0.5 on Ant (``ComboConfig``; COMBO's seeds 1 and 2
+    then ended at 17.8 and 32.4, and CAMERON, seed 0, at 27.8 against 4.5 with the plain NLL); the default stays
+    MOPO's everywhere else. Its predicted variances are not calibrated under
     the default bound term: see ``bounds_weight``."""
 
     bounds_weight: BoundsWeight = "constant"

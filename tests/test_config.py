@@ -196,7 +196,7 @@ def test_only_combo_rolls_out_from_the_episode_starts_in_the_standard_budget():
         assert learner.rollout_start_share == 0.0 and learner.conservative_start_rollouts
 
 
-def test_combo_s_standard_run_on_ant_uses_beta_nll_under_its_plain_row_name(tmp_path):
+def test_the_model_based_standard_runs_on_ant_use_beta_nll_under_their_plain_row_names(tmp_path):
     from offirl_bench.runner import RunRequest, plan
 
     on_ant = plan(RunRequest(agent="combo", task="ant-mixed", out_dir=tmp_path))
@@ -207,4 +207,7 @@ def test_combo_s_standard_run_on_ant_uses_beta_nll_under_its_plain_row_name(tmp_
         RunRequest(agent="combo", task="ant-mixed", overrides=["dynamics.nll_beta=0"], out_dir=tmp_path)
     )
     assert plain_on_ant.label == "combo+dynamics.nll_beta=0"
-    assert plan(RunRequest(agent="cameron", task="ant-mixed", out_dir=tmp_path)).config.dynamics.nll_beta == 0.0
+    cameron_on_ant = plan(RunRequest(agent="cameron", task="ant-mixed", out_dir=tmp_path))
+    assert cameron_on_ant.config.dynamics.nll_beta == 0.5 and cameron_on_ant.label == "cameron"
+    cameron_on_cheetah = plan(RunRequest(agent="cameron", task="halfcheetah-mixed", out_dir=tmp_path))
+    assert cameron_on_cheetah.config.dynamics.nll_beta == 0.0 and cameron_on_cheetah.label == "cameron"
