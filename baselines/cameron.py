@@ -39,7 +39,8 @@ class CameronConfig(LearnedCostConfig):
     (``learner.rollout_every=0``). The ``standard`` budget has 40 iterations of 2500 updates, where that step
     would refresh the model half of every critic batch by 640 rows per 2500 updates from a buffer of 12.8k; it
     takes the learner's own schedule instead (COMBO's: 2000 rollouts every 250 updates, as ORIL and TGR have),
-    so that CAMERON differs from them in its cost alone. Issue 12, session 15, hopper-mixed: with the
+    so that CAMERON differs from ORIL in its cost alone (and from TGR in its cost and TGR's decayed actor rate,
+    :class:`~baselines.tgr.TGRConfig`). Issue 12, session 15, hopper-mixed: with the
     per-iteration step, final scores 59.9 / 30.7 / 17.1 (seeds 0-2), means of the last five curve points 40.6 /
     33.1 / 33.7; on the learner's schedule, seed 0: final 86.0, last five 94.4, every final episode 715-1000
     steps (``leaderboard/diagnostics/cameron-learner-rollouts``, on a Hopper build that is not the manifest's).

@@ -51,8 +51,9 @@ class LearnerConfig:
     (OfflineRL-Kit's COMBO); ``constant``: it stays (the paper). Measured at the standard budget on hopper-mixed,
     seed 0 (``leaderboard/diagnostics/actor-cosine/``): ORIL final 44.5 against 59.7 with its curve calmed (mean
     change between neighbouring points over the second half 9.9 against 41.7) at a lower level; TGR final 89.9
-    against 19.6, still swinging at the end (27.8 at 95k, where the rate is under 1% of its start). Not a default:
-    one seed, and the two agents move in opposite directions."""
+    against 19.6, still swinging at the end (27.8 at 95k, where the rate is under 1% of its start). TGR's
+    ``standard`` budget sets it since seeds 1 and 2 ended at 101.7 and 50.4 against 67.8 and 21.0
+    (:class:`~baselines.tgr.TGRConfig`); the other agents keep the constant rate."""
     policy_average: float = 0.0
     """Decay of a running (Polyak) average of the actor's weights that is the policy the agent acts with and is
     scored on, e.g. 0.999 (an average over about the last 1000 updates); 0: the actor itself (the paper). Training
@@ -127,8 +128,8 @@ class LearnerConfig:
     against 49.9); the curves still swing (seed 0: 31.1 at 90k). Without the push-down the policy can exploit the model
     there: seed 2's 25k checkpoint fell after 15 steps while the model kept it up 261-290 (``model_on_policy``).
     On the learned costs (hopper-mixed, seed 0, the same three fields, from a worktree at 02a7bbe) it did not lift
-    the run: ORIL ended at 30.9 (standard 59.7; curve mean 36.2 against 28.5), TGR at 96.4 (standard 19.6; curve
-    mean 33.9 against 37.3, with every episode ending within 22 steps from 25k to 45k), one seed each."""
+    the run: ORIL ended at 30.9 (then standard 59.7; curve mean 36.2 against 28.5), TGR at 96.4 (then standard
+    19.6; curve mean 33.9 against 37.3, with every episode ending within 22 steps from 25k to 45k), one seed each."""
     rollout_every: int = 250
     """Learner updates between rollout rounds (0: the agent rolls out itself, as CAMERON does)."""
     rollout_retain: int = 5
@@ -176,8 +177,8 @@ class ComboConfig:
     (``baselines.experiments.critic_on_policy``).
 
     On Ant the ``standard`` budget also sets ``dynamics.nll_beta=0.5`` (beta-NLL; a per-environment setting, as
-    the paper's beta is) for every agent on this learner, so that CAMERON still differs from ORIL and TGR in its
-    cost alone. With MOPO's plain NLL the Ant ensemble leaves the joint-velocity changes unfitted (error 0.98 of
+    the paper's beta is) for every agent on this learner, so that this setting makes no difference between CAMERON
+    and ORIL or TGR. With MOPO's plain NLL the Ant ensemble leaves the joint-velocity changes unfitted (error 0.98 of
     their variance; 0.014 at beta 0.5) and misses the control cost. The policies learnt on it: COMBO (true
     reward) collapsed to -51.0 and reached 27.7 ± 7.1 over three seeds with beta 0.5
     (:class:`TrueRewardComboConfig`); CAMERON (seed 0) ended at 4.5 (last five curve points 6.6, best 17.1), and

@@ -196,6 +196,19 @@ def test_only_combo_rolls_out_from_the_episode_starts_in_the_standard_budget():
         assert learner.rollout_start_share == 0.0 and learner.conservative_start_rollouts
 
 
+def test_only_tgr_decays_the_actor_s_learning_rate_in_the_standard_budget(tmp_path):
+    from offirl_bench.agents import resolve_agent
+    from offirl_bench.runner import RunRequest, plan
+
+    tgr = plan(RunRequest(agent="tgr", task="hopper-mixed", out_dir=tmp_path))
+    assert tgr.config.learner.actor_lr_decay == "cosine" and tgr.label == "tgr"
+    constant = plan(RunRequest(agent="tgr", task="hopper-mixed", overrides=["learner.actor_lr_decay=constant"]))
+    assert constant.label == "tgr+learner.actor_lr_decay=constant"
+    assert make_config(resolve_agent("tgr").Config, "paper").learner.actor_lr_decay == "constant"
+    for agent in ("combo", "oril", "cameron"):
+        assert make_config(resolve_agent(agent).Config, "standard").learner.actor_lr_decay == "constant"
+
+
 def test_the_model_based_standard_runs_on_ant_use_beta_nll_under_their_plain_row_names(tmp_path):
     from offirl_bench.runner import RunRequest, plan
 
