@@ -202,7 +202,9 @@ def test_only_tgr_decays_the_actor_s_learning_rate_in_the_standard_budget(tmp_pa
 
     tgr = plan(RunRequest(agent="tgr", task="hopper-mixed", out_dir=tmp_path))
     assert tgr.config.learner.actor_lr_decay == "cosine" and tgr.label == "tgr"
-    constant = plan(RunRequest(agent="tgr", task="hopper-mixed", overrides=["learner.actor_lr_decay=constant"]))
+    constant = plan(
+        RunRequest(agent="tgr", task="hopper-mixed", overrides=["learner.actor_lr_decay=constant"], out_dir=tmp_path)
+    )
     assert constant.label == "tgr+learner.actor_lr_decay=constant"
     assert make_config(resolve_agent("tgr").Config, "paper").learner.actor_lr_decay == "constant"
     for agent in ("combo", "oril", "cameron"):
