@@ -36,18 +36,22 @@ class CameronConfig(LearnedCostConfig):
     ``updates`` (the learner's total) is spread evenly over ``iterations``.
 
     Model rollouts: the ``paper`` budget keeps the appendix's step 2, 128 rollouts per iteration of 500 updates
-    (``learner.rollout_every=0``). The ``standard`` budget has 40 iterations of 2500 updates, where that step
-    would refresh the model half of every critic batch by 640 rows per 2500 updates from a buffer of 12.8k; it
-    takes the learner's own schedule instead (COMBO's: 2000 rollouts every 250 updates, as ORIL and TGR have),
-    so that CAMERON differs from ORIL in its cost alone (and from TGR in its cost and TGR's decayed actor rate,
-    :class:`~baselines.tgr.TGRConfig`). Issue 12, session 15, hopper-mixed: with the
-    per-iteration step, final scores 59.9 / 30.7 / 17.1 (seeds 0-2), means of the last five curve points 40.6 /
-    33.1 / 33.7; on the learner's schedule, seed 0: final 86.0, last five 94.4, every final episode 715-1000
-    steps (``leaderboard/diagnostics/cameron-learner-rollouts``, on a Hopper build that is not the manifest's).
-    The same run without the Idle sources (``f_A=0 f_B=0``) scored 87.3, last five 101.8: at one seed, Idle's
-    samples do not help the cost. Sessions 16-17, on the manifest's (portable) data, the learner's schedule: final
-    55.3 / 26.4 / 106.6 (seeds 0-2, mean 62.8), best 95.3 / 103.0 / 106.6, every curve swinging between the
-    expert's level and 0-30 after 50k updates (``leaderboard/results/hopper-mixed/cameron``).
+    (``learner.rollout_every=0``). The ``standard`` budget has 40 iterations of 2500 updates, where that step would
+    refresh the model half of every critic batch by 640 rows per 2500 updates from a buffer of 12.8k; it takes the
+    learner's own schedule instead (COMBO's: 2000 rollouts every 250 updates, as ORIL and TGR have), so that CAMERON
+    differs from ORIL and TGR in its cost and their decayed actor rate (:class:`~baselines.oril.ORILConfig`,
+    :class:`~baselines.tgr.TGRConfig`). Issue 12, session 15, hopper-mixed: with the per-iteration step, final
+    scores 59.9 / 30.7 / 17.1 (seeds 0-2), means of the last five curve points 40.6 / 33.1 / 33.7; on the learner's
+    schedule, seed 0: final 86.0, last five 94.4, every final episode 715-1000 steps
+    (``leaderboard/diagnostics/cameron-learner-rollouts``, on a Hopper build that is not the manifest's). The same
+    run without the Idle sources (``f_A=0 f_B=0``) scored 87.3, last five 101.8: at one seed, Idle's samples do not
+    help the cost. Sessions 16-17, on the manifest's (portable) data, the learner's schedule: final 55.3 / 26.4 /
+    106.6 (seeds 0-2, mean 62.8), best 95.3 / 103.0 / 106.6, every curve swinging between the expert's level and
+    0-30 after 50k updates (``leaderboard/results/hopper-mixed/cameron``).
+
+    CAMERON keeps the constant actor rate: under ORIL's and TGR's cosine decay (``learner.actor_lr_decay=cosine``)
+    its seed 0 ended at 29.7 against 55.3, last five 32.1 against 57.2, every final episode falling at 298-323
+    steps (``leaderboard/diagnostics/README.md``, ``actor-cosine/``).
     """
 
     iterations: int = 40

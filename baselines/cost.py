@@ -86,7 +86,7 @@ class LearnedCostConfig(ComboConfig):
     finished):
 
     - ``minus_cost``: ORIL 59.7 (seed 0), TGR 19.6 / 67.8 / 21.0 (seeds 0-2, at the constant actor rate of
-      the time; TGR's standard has decayed it since), CAMERON 55.3 / 26.4 / 106.6.
+      the time; ORIL's and TGR's standard have decayed it since), CAMERON 55.3 / 26.4 / 106.6.
     - ``gail``: ORIL seed 1 was at 26.9 at 90k (best 47.3), with Q flat at the layer-normalised critic's ceiling;
       TGR seed 0 was at about 0 at 20k, its cost saturated at 1, where ``-log c`` is 0 whether the policy lives
       or falls.

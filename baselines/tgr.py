@@ -20,17 +20,17 @@ class TGRConfig(CostFirstConfig):
     """TGR: the COMBO learner's fields plus the time-guided classifier's.
 
     TGR's ``standard`` budget also decays the actor's learning rate along a half cosine to 0 at the last update
-    (``learner.actor_lr_decay=cosine``); ORIL and CAMERON keep the constant rate. Why (hopper-mixed, standard
-    budget otherwise, seeds 0 / 1 / 2; ``leaderboard/diagnostics/README.md``, ``actor-cosine/``): final 89.9 /
-    101.7 / 50.4 (mean 80.6) against 19.6 / 67.8 / 21.0 (mean 36.2) at the constant rate, higher on every seed;
-    mean of the last five curve points 53.5 / 62.2 / 29.8 (48.5) against 37.5 / 43.8 / 33.6 (38.3); no final
-    policy falls before 387 steps on any episode. Seed 0 was run first and seeds 1 and 2 under a rule written
-    before they started (adopt if the mean final reaches 40, the last-five mean the constant rate's 38.3, and no
-    seed's final policy falls within 50 steps on most episodes). The gain is all at the end: over 5k-85k the
-    curves' means are 21.8 / 24.1 / 14.7 against 35.8 / 20.3 / 14.0, and over 90k-100k, where the rate is under
-    3% of its start, 70.5 / 89.8 / 42.6 against 45.8 / 54.4 / 42.7. On ORIL (seed 0) the decay ended at 44.5
-    against 59.7, so it is not the shared learner's setting. The records at the constant rate moved to
-    ``leaderboard/diagnostics/tgr-constant-actor-lr/``.
+    (``learner.actor_lr_decay=cosine``), as ORIL's does (:class:`~baselines.oril.ORILConfig`); CAMERON keeps the
+    constant rate. Why (hopper-mixed, standard budget otherwise, seeds 0 / 1 / 2;
+    ``leaderboard/diagnostics/README.md``, ``actor-cosine/``): final 89.9 / 101.7 / 50.4 (mean 80.6) against 19.6 /
+    67.8 / 21.0 (mean 36.2) at the constant rate, higher on every seed; mean of the last five curve points 53.5 /
+    62.2 / 29.8 (48.5) against 37.5 / 43.8 / 33.6 (38.3); no final policy falls before 387 steps on any episode.
+    Seed 0 was run first and seeds 1 and 2 under a rule written before they started (adopt if the mean final reaches
+    40, the last-five mean the constant rate's 38.3, and no seed's final policy falls within 50 steps on most
+    episodes). The gain is all at the end: over 5k-85k the curves' means are 21.8 / 24.1 / 14.7 against 35.8 / 20.3
+    / 14.0, and over 90k-100k, where the rate is under 3% of its start, 70.5 / 89.8 / 42.6 against 45.8 / 54.4 /
+    42.7. On CAMERON (seed 0) the decay ended at 29.7 against 55.3, so it is not the shared learner's setting. The
+    records at the constant rate moved to ``leaderboard/diagnostics/tgr-constant-actor-lr/``.
     """
 
     t0: int = 50

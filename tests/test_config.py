@@ -196,18 +196,19 @@ def test_only_combo_rolls_out_from_the_episode_starts_in_the_standard_budget():
         assert learner.rollout_start_share == 0.0 and learner.conservative_start_rollouts
 
 
-def test_only_tgr_decays_the_actor_s_learning_rate_in_the_standard_budget(tmp_path):
+def test_oril_and_tgr_alone_decay_the_actor_s_learning_rate_in_the_standard_budget(tmp_path):
     from offirl_bench.agents import resolve_agent
     from offirl_bench.runner import RunRequest, plan
 
-    tgr = plan(RunRequest(agent="tgr", task="hopper-mixed", out_dir=tmp_path))
-    assert tgr.config.learner.actor_lr_decay == "cosine" and tgr.label == "tgr"
-    constant = plan(
-        RunRequest(agent="tgr", task="hopper-mixed", overrides=["learner.actor_lr_decay=constant"], out_dir=tmp_path)
-    )
-    assert constant.label == "tgr+learner.actor_lr_decay=constant"
-    assert make_config(resolve_agent("tgr").Config, "paper").learner.actor_lr_decay == "constant"
-    for agent in ("combo", "oril", "cameron"):
+    for agent in ("oril", "tgr"):
+        standard = plan(RunRequest(agent=agent, task="hopper-mixed", out_dir=tmp_path))
+        assert standard.config.learner.actor_lr_decay == "cosine" and standard.label == agent
+        request = RunRequest(
+            agent=agent, task="hopper-mixed", overrides=["learner.actor_lr_decay=constant"], out_dir=tmp_path
+        )
+        assert plan(request).label == f"{agent}+learner.actor_lr_decay=constant"
+        assert make_config(resolve_agent(agent).Config, "paper").learner.actor_lr_decay == "constant"
+    for agent in ("combo", "cameron"):
         assert make_config(resolve_agent(agent).Config, "standard").learner.actor_lr_decay == "constant"
 
 
