@@ -50,8 +50,10 @@ class CameronConfig(LearnedCostConfig):
     0-30 after 50k updates (``leaderboard/results/hopper-mixed/cameron``).
 
     CAMERON keeps the constant actor rate: under ORIL's and TGR's cosine decay (``learner.actor_lr_decay=cosine``)
-    its seed 0 ended at 29.7 against 55.3, last five 32.1 against 57.2, every final episode falling at 298-323
-    steps (``leaderboard/diagnostics/README.md``, ``actor-cosine/``).
+    its seeds 0 and 1 ended at 29.7 and 37.0 against 55.3 and 26.4, last five 32.1 and 25.7 against 57.2 and 53.3,
+    every final episode falling at 284-428 steps (``leaderboard/diagnostics/README.md``, ``actor-cosine/``). The
+    rule written before they ended (adopt if the three seeds' mean final and last-five mean reach the constant
+    rate's 62.7 and 63.2) would need a third seed above 121, so it is decided without one.
     """
 
     iterations: int = 40

@@ -54,8 +54,8 @@ class LearnerConfig:
     against 19.6, still swinging at the end (27.8 at 95k, where the rate is under 1% of its start). TGR's
     ``standard`` budget sets it since seeds 1 and 2 ended at 101.7 and 50.4 against 67.8 and 21.0
     (:class:`~baselines.tgr.TGRConfig`), and ORIL's since its seeds 1 and 2 ended at 86.1 and 52.3 against 30.4 and
-    29.7 (:class:`~baselines.oril.ORILConfig`); COMBO and CAMERON keep the constant rate (CAMERON seed 0: 29.7
-    under the decay against 55.3)."""
+    29.7 (:class:`~baselines.oril.ORILConfig`); COMBO and CAMERON keep the constant rate (CAMERON seeds 0 and 1:
+    29.7 and 37.0 under the decay against 55.3 and 26.4)."""
     policy_average: float = 0.0
     """Decay of a running (Polyak) average of the actor's weights that is the policy the agent acts with and is
     scored on, e.g. 0.999 (an average over about the last 1000 updates); 0: the actor itself (the paper). Training

@@ -21,15 +21,15 @@ class ORILConfig(CostFirstConfig):
     """ORIL: the COMBO learner's fields plus the PU classifier's.
 
     ORIL's ``standard`` budget decays the actor's learning rate along a half cosine to 0 at the last update
-    (``learner.actor_lr_decay=cosine``), as TGR's does; CAMERON keeps the constant rate. Why (hopper-mixed,
-    standard budget otherwise, seeds 0 / 1 / 2; ``leaderboard/diagnostics/README.md``, ``actor-cosine/``): final
-    44.5 / 86.1 / 52.3 (mean 60.9) against 59.7 / 30.4 / 29.7 (mean 39.9) at the constant rate; mean of the last
-    five curve points 27.7 / 81.1 / 45.3 (51.4) against 41.1 / 44.4 / 42.7 (42.7); no final policy falls before
-    345 steps on any episode. Seed 0 (lower under the decay) was run first, and seeds 1 and 2 under a rule written
-    before they ended (adopt if the mean final reaches 40, the last-five mean the constant rate's 42.7, and no
-    seed's final policy falls within 50 steps on most episodes). On CAMERON (seed 0) the decay ended at 29.7
-    against 55.3, so it is not the shared learner's setting. The records at the constant rate moved to
-    ``leaderboard/diagnostics/oril-constant-actor-lr/``.
+    (``learner.actor_lr_decay=cosine``), as TGR's does; CAMERON keeps the constant rate. Why (hopper-mixed, standard
+    budget otherwise, seeds 0 / 1 / 2; ``leaderboard/diagnostics/README.md``, ``actor-cosine/``): final 44.5 / 86.1
+    / 52.3 (mean 60.9) against 59.7 / 30.4 / 29.7 (mean 39.9) at the constant rate; mean of the last five curve
+    points 27.7 / 81.1 / 45.3 (51.4) against 41.1 / 44.4 / 42.7 (42.7); no final policy falls before 345 steps on
+    any episode. Seed 0 (lower under the decay) was run first, and seeds 1 and 2 under a rule written before they
+    ended (adopt if the mean final reaches 40, the last-five mean the constant rate's 42.7, and no seed's final
+    policy falls within 50 steps on most episodes). On CAMERON (seeds 0 and 1) the decay ended at 29.7 and 37.0
+    against 55.3 and 26.4 (last five 32.1 and 25.7 against 57.2 and 53.3), so it is not the shared learner's
+    setting. The records at the constant rate moved to ``leaderboard/diagnostics/oril-constant-actor-lr/``.
     """
 
     phi: float = 0.5

@@ -29,8 +29,9 @@ class TGRConfig(CostFirstConfig):
     40, the last-five mean the constant rate's 38.3, and no seed's final policy falls within 50 steps on most
     episodes). The gain is all at the end: over 5k-85k the curves' means are 21.8 / 24.1 / 14.7 against 35.8 / 20.3
     / 14.0, and over 90k-100k, where the rate is under 3% of its start, 70.5 / 89.8 / 42.6 against 45.8 / 54.4 /
-    42.7. On CAMERON (seed 0) the decay ended at 29.7 against 55.3, so it is not the shared learner's setting. The
-    records at the constant rate moved to ``leaderboard/diagnostics/tgr-constant-actor-lr/``.
+    42.7. On CAMERON (seeds 0 and 1) the decay ended at 29.7 and 37.0 against 55.3 and 26.4 (last five 32.1 and 25.7
+    against 57.2 and 53.3), so it is not the shared learner's setting. The records at the constant rate moved to
+    ``leaderboard/diagnostics/tgr-constant-actor-lr/``.
     """
 
     t0: int = 50
