@@ -48,14 +48,10 @@ class LearnerConfig:
     """Learning rate of the actor; negative: ``lr`` (OfflineRL-Kit's COMBO: 1e-4, critics at 3e-4)."""
     actor_lr_decay: Literal["constant", "cosine"] = "constant"
     """``cosine``: the actor's learning rate falls along a half cosine to 0 at the run's last update
-    (OfflineRL-Kit's COMBO); ``constant``: it stays (the paper). Measured at the standard budget on hopper-mixed,
-    seed 0 (``leaderboard/diagnostics/actor-cosine/``): ORIL final 44.5 against 59.7 with its curve calmed (mean
-    change between neighbouring points over the second half 9.9 against 41.7) at a lower level; TGR final 89.9
-    against 19.6, still swinging at the end (27.8 at 95k, where the rate is under 1% of its start). TGR's
-    ``standard`` budget sets it since seeds 1 and 2 ended at 101.7 and 50.4 against 67.8 and 21.0
-    (:class:`~baselines.tgr.TGRConfig`), and ORIL's since its seeds 1 and 2 ended at 86.1 and 52.3 against 30.4 and
-    29.7 (:class:`~baselines.oril.ORILConfig`); COMBO and CAMERON keep the constant rate (CAMERON seeds 0 and 1:
-    29.7 and 37.0 under the decay against 55.3 and 26.4)."""
+    (OfflineRL-Kit's COMBO); ``constant``: it stays (the paper). ORIL's and TGR's ``standard`` budgets set it; COMBO
+    and CAMERON keep the constant rate. The evidence on hopper-mixed is in
+    :class:`~baselines.oril.ORILConfig`, :class:`~baselines.tgr.TGRConfig` and
+    :class:`~baselines.cameron.CameronConfig` (``leaderboard/diagnostics/README.md``, ``actor-cosine/``)."""
     policy_average: float = 0.0
     """Decay of a running (Polyak) average of the actor's weights that is the policy the agent acts with and is
     scored on, e.g. 0.999 (an average over about the last 1000 updates); 0: the actor itself (the paper). Training
