@@ -64,6 +64,10 @@ class CameronConfig(LearnedCostConfig):
     """Idle updates per discount per iteration."""
     cost_updates_per_iteration: int = 25
     """Cost (discriminator) updates per iteration (paper: 25)."""
+    cost_warmup_updates: int = 0
+    """Updates of the adversarial cost on ``D_E`` against the exploratory data before the first iteration, as ORIL
+    and TGR learn theirs, so that the learner's first updates already read a cost that tells the expert apart; 0:
+    none (the paper)."""
     idle: IdleConfig = field(default_factory=IdleConfig)
     """Both Idle learners (``idle.lr``, ``idle.generator_loss``, ...; their discounts are ``gamma`` and ``eta``)."""
     resample_pool: int = 4_096
@@ -108,6 +112,8 @@ class CameronConfig(LearnedCostConfig):
         },
     }
     ABLATIONS: ClassVar[dict] = {"the future-state sources (paper Section 6.3)": SOURCES}
+    ADDED_DEFAULTS: ClassVar[dict] = {"cost_warmup_updates": 0}
+    """Fields added after runs were recorded, at the defaults that are the code before them."""
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
             (
@@ -119,7 +125,7 @@ class CameronConfig(LearnedCostConfig):
             ),
             AT_LEAST_ONE,
         ),
-        **dict.fromkeys(("idle_updates", "cost_updates_per_iteration"), NON_NEGATIVE),
+        **dict.fromkeys(("idle_updates", "cost_updates_per_iteration", "cost_warmup_updates"), NON_NEGATIVE),
         "eta": DISCOUNT,
         "f_A": NON_NEGATIVE,
         "f_B": NON_NEGATIVE,
@@ -141,8 +147,8 @@ class CAMERON(LearnedCostAgent):
 
     def fit(self, data: OfflineData, *, logger: Logger) -> None:
         """Algorithm 2 (``docs/ALGORITHMS.md``, "CAMERON"): the dynamics ensemble and the learner, two Idle
-        learners (``gamma``, ``eta``), the cost and its replay buffer; then, each iteration, the appendix's steps
-        1 to 6."""
+        learners (``gamma``, ``eta``), the cost and its replay buffer; the cost's warm-up against the exploratory
+        data, if it has updates; then, each iteration, the appendix's steps 1 to 6."""
         self.generator = self.start_learner(data, logger, with_reward=False)
         self.learned_cost = LearnedCost(self.dims, self.config, self.generator)
         self.idle = {
@@ -154,7 +160,9 @@ class CAMERON(LearnedCostAgent):
         self.exploratory = to_tensors(data.exploratory, self.device, ("obs", "action"))
         self.expert = to_tensors(data.expert, self.device, ("obs", "action"))
         self.iteration = 0
-        self.resume(logger)
+        if not self.resume(logger) and self.config.cost_warmup_updates:
+            updates = self.config.cost_warmup_updates
+            self.learned_cost.train(adversarial_cost_loss, data, self.generator, logger, updates, "CAMERON")
         per_iteration = max(1, self.config.updates // self.config.iterations)
         bar = logger.progress(self.config.iterations, "CAMERON", initial=self.iteration)
         while self.iteration < self.config.iterations:

@@ -553,3 +553,23 @@ def test_critics_run_eagerly_with_one_warning_where_no_compiler_is_there(monkeyp
     assert not sac.compile_critics(torch.device("cpu"))
     assert capsys.readouterr().err.count("no compiler for cpu") == 1
     assert sac.critic._compiled_call_impl is None
+
+
+def test_cameron_s_cost_warm_up_tells_the_expert_from_the_exploratory_data_before_the_first_iteration(
+    mixed_data, tmp_path
+):
+    """With no cost updates in the iterations, the warm-up is all the cost learns: without it the cost is the
+    untrained network's, about the same on both; with it the expert's pairs are the cheaper."""
+    import torch
+
+    data = mixed_data[False]
+    pairs = {k: torch.as_tensor(getattr(data, k).obs[:256]) for k in ("expert", "exploratory")}
+    actions = {k: torch.as_tensor(getattr(data, k).action[:256]) for k in ("expert", "exploratory")}
+    gaps = {}
+    for warmup in (0, 300):
+        overrides = [f"cost_warmup_updates={warmup}", "cost_updates_per_iteration=0", "cost_lr=1e-3"]
+        agent = fit_smoke("cameron", data, tmp_path / str(warmup), overrides=overrides)
+        with torch.no_grad():
+            cost = {k: agent.learned_cost.net(pairs[k], actions[k]).mean().item() for k in pairs}
+        gaps[warmup] = cost["exploratory"] - cost["expert"]
+    assert abs(gaps[0]) < 0.05 and gaps[300] > 0.3
