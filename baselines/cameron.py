@@ -19,7 +19,7 @@ from torch.nn import functional as F
 
 from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
-from baselines.cost import CostNetwork, LearnedCost, LearnedCostAgent, LearnedCostConfig
+from baselines.cost import CostNetwork, LearnedCost, LearnedCostAgent, LearnedCostConfig, centring_pairs
 from baselines.idle import IdleConfig, idle_batch, learned_discount, make_idle
 from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE
@@ -112,7 +112,7 @@ class CameronConfig(LearnedCostConfig):
         },
     }
     ABLATIONS: ClassVar[dict] = {"the future-state sources (paper Section 6.3)": SOURCES}
-    ADDED_DEFAULTS: ClassVar[dict] = {"cost_warmup_updates": 0}
+    ADDED_DEFAULTS: ClassVar[dict] = {**LearnedCostConfig.ADDED_DEFAULTS, "cost_warmup_updates": 0}
     """Fields added after runs were recorded, at the defaults that are the code before them."""
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
@@ -159,6 +159,7 @@ class CAMERON(LearnedCostAgent):
         self.cost_buffer = RingBuffer(self.config.cost_buffer_size, shapes, self.device)
         self.exploratory = to_tensors(data.exploratory, self.device, ("obs", "action"))
         self.expert = to_tensors(data.expert, self.device, ("obs", "action"))
+        self.centring = centring_pairs(data, self.device)
         self.iteration = 0
         if not self.resume(logger) and self.config.cost_warmup_updates:
             updates = self.config.cost_warmup_updates
@@ -240,12 +241,14 @@ class CAMERON(LearnedCostAgent):
                 self.cost_buffer.add(sample_rows(source, count, self.generator))
 
     def cost_step(self) -> float:
-        """``cost_updates_per_iteration`` updates of the adversarial cost loss; the last loss."""
+        """``cost_updates_per_iteration`` updates of the adversarial cost loss, then the reward's centring (with
+        ``centre_reward``); the last loss."""
         loss = torch.tensor(float("nan"))
         for _ in range(self.config.cost_updates_per_iteration):
             expert = sample_rows(self.expert, self.config.cost_batch_size, self.generator)
             policy = self.cost_buffer.sample(self.config.cost_batch_size, self.generator)
             loss = self.learned_cost.update(adversarial_cost_loss, expert, policy)
+        self.learned_cost.centre(self.centring)
         return loss.item()
 
     def learner_step(self, updates: int) -> dict[str, float]:

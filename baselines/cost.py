@@ -100,6 +100,13 @@ class LearnedCostConfig(ComboConfig):
     data rows by about ``learner.beta`` per step whatever the reward's scale, and layer-normalised critics cannot
     exceed a bound set by their output weights, so the reward's scale decides whether the critic reads it; 1: the
     form's own scale (the paper)."""
+    centre_reward: bool = False
+    """Shift every reward the learner sees (the absorbing state's included) by minus the mean step reward over
+    ``D``'s pairs, recomputed whenever the cost changes (once after ORIL's and TGR's cost is learned, after each
+    of CAMERON's cost steps). A constant shift of every step's reward and of the absorbing state's adds the same
+    ``shift / (1 - gamma)`` to every return however early the episode ends, and leaves the conservative term's
+    gap as it is, so the learner's objective keeps its optimum; what moves is the level its critics must reach,
+    which layer-normalised critics bound; False: the form's own level (the paper)."""
     cost_gradient_penalty: float = 0.0
     """Weight of a zero-centred gradient penalty on the cost's logit, ``mean ||grad_x z(x^)||^2`` at points ``x^``
     on the lines between the batch's expert and other pairs (Thanh-Tung et al. 2019; DAC uses WGAN-GP's form,
@@ -111,6 +118,8 @@ class LearnedCostConfig(ComboConfig):
         **dict.fromkeys(("cost_lr", "reward_scale"), POSITIVE),
         **dict.fromkeys(("absorbing_cost", "cost_gradient_penalty"), NON_NEGATIVE),
     }
+    ADDED_DEFAULTS: ClassVar[dict] = {"centre_reward": False}
+    """Fields added after runs were recorded, at the defaults that are the code before them."""
 
 
 @dataclass
@@ -121,6 +130,18 @@ class CostFirstConfig(LearnedCostConfig):
     """Cost-network updates before the learner starts."""
 
     BOUNDS: ClassVar[dict] = {"cost_updates": NON_NEGATIVE}
+
+
+CENTRING_ROWS = 65_536
+"""At most this many evenly spaced pairs of ``D`` give the mean that ``centre_reward`` subtracts."""
+
+
+def centring_pairs(data: OfflineData, device: torch.device) -> dict[str, torch.Tensor]:
+    """Evenly spaced pairs of ``D`` (at most :data:`CENTRING_ROWS`): a fixed set, so centring draws no random
+    numbers and a resumed run centres as the uninterrupted one did."""
+    pairs = to_tensors(data.all(), device, ("obs", "action"))
+    step = max(1, math.ceil(len(pairs["obs"]) / CENTRING_ROWS))
+    return {k: v[::step].clone() for k, v in pairs.items()}
 
 
 CostLoss = Callable[[CostNetwork, dict, dict], torch.Tensor]
@@ -135,6 +156,7 @@ class LearnedCost:
         self.net = init_parameters(net.to(generator.device), generator)
         self.optimiser = fused_adam(self.net.parameters(), config.cost_lr)
         self.config, self.device, self.generator = config, generator.device, generator
+        self.shift = 0.0
 
     def update(self, loss: CostLoss, expert: dict, other: dict) -> torch.Tensor:
         """One optimiser step on ``loss(net, expert, other)``, plus the gradient penalty when it has a weight
@@ -180,12 +202,23 @@ class LearnedCost:
             return self.step_reward(batch["obs"], batch["action"]) + absorbing
 
     def step_reward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The learner's reward for a visited pair: ``reward_scale`` times its ``reward_form`` of the cost."""
-        return self.config.reward_scale * reward_from_logits(self.net.logits(obs, action), self.config.reward_form)
+        """The learner's reward for a visited pair: ``reward_scale`` times its ``reward_form`` of the cost, plus
+        the centring shift."""
+        form = reward_from_logits(self.net.logits(obs, action), self.config.reward_form)
+        return self.config.reward_scale * form + self.shift
 
     def absorbing_step_reward(self) -> float:
-        """The learner's reward per step of the absorbing state after a termination (scaled alike)."""
-        return self.config.reward_scale * absorbing_reward(self.config.absorbing_cost, self.config.reward_form)
+        """The learner's reward per step of the absorbing state after a termination (scaled and shifted alike)."""
+        form = absorbing_reward(self.config.absorbing_cost, self.config.reward_form)
+        return self.config.reward_scale * form + self.shift
+
+    def centre(self, pairs: dict[str, torch.Tensor]) -> None:
+        """With ``centre_reward``, set the shift to minus the mean step reward over ``pairs``
+        (:func:`centring_pairs`) at the cost as it is now."""
+        if self.config.centre_reward:
+            self.shift = 0.0
+            with torch.no_grad():
+                self.shift = -self.step_reward(pairs["obs"], pairs["action"]).mean().item()
 
     def state_dict(self) -> dict:
         """The network's weights and the optimiser's state."""
@@ -247,13 +280,14 @@ class CostFirstAgent(LearnedCostAgent):
 
     def fit(self, data: OfflineData, *, logger: Logger) -> None:
         """``docs/ALGORITHMS.md``, "ORIL" and "TGR": the dynamics ensemble and the learner; the cost classifier,
-        learned once from ``D_E`` against the exploratory data with :meth:`cost_loss`; then the learner on the
-        cost's reward."""
+        learned once from ``D_E`` against the exploratory data with :meth:`cost_loss` (and centred, with
+        ``centre_reward``); then the learner on the cost's reward."""
         generator = self.start_learner(data, logger, with_reward=False)
         self.learned_cost = LearnedCost(self.dims, self.config, generator)
         if not self.resume(logger):
             name = type(self).__name__
             self.learned_cost.train(self.cost_loss(), data, generator, logger, self.config.cost_updates, name)
+        self.learned_cost.centre(centring_pairs(data, self.device))
         self.train_learner(self.learner_reward(), logger)
 
     def cost_loss(self) -> CostLoss:

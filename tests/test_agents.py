@@ -573,3 +573,26 @@ def test_cameron_s_cost_warm_up_tells_the_expert_from_the_exploratory_data_befor
             cost = {k: agent.learned_cost.net(pairs[k], actions[k]).mean().item() for k in pairs}
         gaps[warmup] = cost["exploratory"] - cost["expert"]
     assert abs(gaps[0]) < 0.05 and gaps[300] > 0.3
+
+
+@pytest.mark.parametrize("name", ["oril", "cameron"])
+def test_a_centred_reward_averages_zero_over_the_data_and_shifts_every_reward_alike(name, mixed_data, tmp_path):
+    """``centre_reward`` moves the step rewards and the absorbing state's by one constant, the one that makes
+    the step reward's mean over ``D``'s centring pairs 0."""
+    import torch
+
+    from baselines.cost import centring_pairs
+
+    data = mixed_data[False]
+    agent = fit_smoke(name, data, tmp_path, overrides=["centre_reward=true", "reward_form=airl"])
+    cost, pairs = agent.learned_cost, centring_pairs(data, torch.device("cpu"))
+    with torch.no_grad():
+        centred = cost.step_reward(pairs["obs"], pairs["action"])
+        shift, cost.shift = cost.shift, 0.0
+        plain = cost.step_reward(pairs["obs"], pairs["action"])
+        plain_absorbing = cost.absorbing_step_reward()
+        cost.shift = shift
+    assert abs(shift) > 1e-3 and centred.mean().item() == pytest.approx(0.0, abs=1e-4)
+    assert torch.allclose(centred, plain + shift) and cost.absorbing_step_reward() == pytest.approx(
+        plain_absorbing + shift
+    )
