@@ -30,11 +30,14 @@ def test_critic_probe_reads_the_runs_critics_and_its_values_obey_the_bellman_sum
     tail = absorbing_reward(agent.config.absorbing_cost, agent.config.reward_form) / (1 - gamma)
     expected_last = reward[-1] + gamma * (tail if episode["terminated"] else 0.0)
     assert values[-1] == pytest.approx(expected_last)
-    probe(run_dir, episodes=1, every=10, agent_name=None, task_id=None, overrides=[], starts=5)
+    probe(run_dir, episodes=1, every=10, agent_name=None, task_id=None, overrides=[], starts=5, dataset_pairs=8)
     printed = capsys.readouterr().out
     ceiling = critic.output_range()[1].min().item()
     assert f"min(Q1, Q2) is at most {ceiling:.1f}" in printed and "episode seed 1000000" in printed
     assert "at 5 episode starts of D: Q of the action of data" in printed
+    per_dataset = [line for line in printed.splitlines() if ": Q of the policy's action" in line]
+    assert [line.split(":")[0] for line in per_dataset] == list(get_task("hopper-mixed").datasets)
+    assert all("; reward " in line for line in per_dataset)
     assert all(q <= ceiling + 1e-4 for q in episode["q"])
 
 
@@ -115,3 +118,15 @@ def test_dynamics_outputs_reads_the_runs_cached_ensemble_and_splits_its_outputs(
     outputs_probe("combo", "hopper-medium", 7, [], budget="smoke", train=True)  # trains seed 7's and caches it
     outputs_probe("combo", "hopper-medium", 7, [], budget="smoke")
     assert capsys.readouterr().out.count("termination after one step") == 2
+
+
+def test_the_cost_probe_learns_what_each_agent_learns_before_its_learner_starts():
+    """ORIL's cost for ``cost_updates`` with its own loss; CAMERON's warm-up with the adversarial loss."""
+    from baselines.cameron import CAMERON, adversarial_cost_loss
+    from baselines.experiments.cost_distribution import cost_learning
+    from offirl_bench.config import make_config
+
+    oril = ORIL(make_config(ORIL.Config, "smoke"), seed=0, device="cpu")
+    assert cost_learning(oril)[1] == oril.config.cost_updates
+    cameron = CAMERON(make_config(CAMERON.Config, "smoke", ["cost_warmup_updates=7"]), seed=0, device="cpu")
+    assert cost_learning(cameron) == (adversarial_cost_loss, 7)

@@ -12,7 +12,9 @@ reward after a termination; for a true-reward agent it is the environment's rewa
 remainder counts 0 (not the critic's value, which is what is being checked). The diagnostic behind the Q finding in
 leaderboard/diagnostics/README.md. Layer-normalised critics first print the range their output can reach.
 ``--starts N`` then sets the policy's action beside the data's own and a uniform one at the first ``N`` episode
-starts of ``D``: whether the actor follows its critic where every evaluation episode begins.
+starts of ``D``: whether the actor follows its critic where every evaluation episode begins. ``--dataset-pairs N``
+sets the critic's value at the policy's action on ``N`` pairs of each of the task's datasets beside the learner's
+reward there: whether the critic tells apart the states its reward tells apart.
 """
 
 import argparse
@@ -24,9 +26,9 @@ import torch
 
 from baselines.combo import sac_config
 from baselines.common import data_dims
-from baselines.cost import LearnedCost
+from baselines.cost import LearnedCost, centring_pairs
 from offirl_bench.agents import resolve_agent
-from offirl_bench.data import load_offline_data
+from offirl_bench.data import load_offline_data, read_transitions
 from offirl_bench.envs import make_env
 from offirl_bench.nn import EnsembleMLP
 from offirl_bench.runner import task_config
@@ -105,13 +107,15 @@ def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: li
     prints the update count it was saved at."""
     cls = resolve_agent(agent_name)
     agent = cls(task_config(cls, task, budget, overrides), seed=0, device="cpu")
-    agent.dims, generator = data_dims(load_offline_data(task)), agent.make_generator()
+    data = load_offline_data(task)
+    agent.dims, generator = data_dims(data), agent.make_generator()
     agent.build(agent.dims, generator)
     state = torch.load(checkpoint, map_location="cpu", weights_only=True)["agent"]
     agent.actor.load_state_dict(state["learner"]["policy"])
     if "cost" in state:
         agent.learned_cost = LearnedCost(agent.dims, agent.config, generator)
         agent.learned_cost.load_state_dict(state["cost"])
+        agent.learned_cost.centre(centring_pairs(data, agent.device))
     print(f"{checkpoint}: saved at {state['learner']['updates']} learner updates")
     return agent
 
@@ -136,8 +140,39 @@ def start_action_values(agent, critic: EnsembleMLP, data, n: int) -> str:
     return f"at {len(s)} episode starts of D: Q of the action of {means}; the policy's above the data's at {ahead:.0%}"
 
 
+@torch.no_grad()
+def dataset_action_values(agent, critic: EnsembleMLP, dataset_id: str, n: int) -> str:
+    """``min(Q1, Q2)`` on ``n`` pairs of a dataset (drawn with seed 0): at the policy's action (mean, and spread
+    over the states), at the data's action, and at 16 uniform actions (mean, and spread over them per state); and
+    the learner's mean reward at the data's pairs, for a learned-cost agent."""
+    rows = read_transitions(dataset_id)
+    idx = np.random.default_rng(0).choice(len(rows.obs), n)
+    s, data_action = (torch.as_tensor(getattr(rows, k)[idx], dtype=torch.float32) for k in ("obs", "action"))
+
+    def q(action: torch.Tensor) -> torch.Tensor:
+        return critic(torch.cat([s, action], -1)).squeeze(-1).min(0).values
+
+    policy = q(torch.as_tensor(agent.act(rows.obs[idx]), dtype=torch.float32))
+    generator = torch.Generator().manual_seed(0)
+    uniform = torch.stack([q(torch.rand(data_action.shape, generator=generator) * 2 - 1) for _ in range(16)])
+    line = (
+        f"{dataset_id}: Q of the policy's action {policy.mean():.1f} (spread over states {policy.std():.2f}), "
+        f"the data's {q(data_action).mean():.1f}, uniform {uniform.mean():.1f} (spread {uniform.std(0).mean():.2f})"
+    )
+    if hasattr(agent, "learned_cost"):
+        line += f"; reward {agent.learned_cost.step_reward(s, data_action).mean():.2f}"
+    return line
+
+
 def main(
-    path: Path, episodes: int, every: int, agent_name: str | None, task_id: str | None, overrides, starts: int = 0
+    path: Path,
+    episodes: int,
+    every: int,
+    agent_name: str | None,
+    task_id: str | None,
+    overrides,
+    starts: int = 0,
+    dataset_pairs: int = 0,
 ) -> None:
     """Print Q against the realised value along ``episodes`` of the task's protocol."""
     torch.set_num_threads(1)
@@ -162,6 +197,8 @@ def main(
             print(f"  t={t:4d}  Q={q:9.2f}  realised={values[t]:9.2f}  reward={reward:7.3f}")
     if starts:
         print(start_action_values(agent, critic, load_offline_data(task), starts))
+    for dataset_id in task.datasets if dataset_pairs else ():
+        print(dataset_action_values(agent, critic, dataset_id, dataset_pairs))
 
 
 if __name__ == "__main__":
@@ -173,7 +210,8 @@ if __name__ == "__main__":
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--every", type=int, default=10, help="print every K-th step (and the last)")
     parser.add_argument("--starts", type=int, default=0, help="compare actions at the first N episode starts of D")
+    parser.add_argument("--dataset-pairs", type=int, default=0, help="Q and reward on N pairs of each dataset")
     args = parser.parse_args()
     if (args.agent is None) != (args.task is None):
         parser.error("a checkpoint needs both --agent and --task")
-    main(args.path, args.episodes, args.every, args.agent, args.task, args.overrides, args.starts)
+    main(args.path, args.episodes, args.every, args.agent, args.task, args.overrides, args.starts, args.dataset_pairs)
