@@ -19,7 +19,7 @@ from torch.nn import functional as F
 
 from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
-from baselines.cost import CostNetwork, LearnedCost, LearnedCostAgent, LearnedCostConfig, centring_pairs
+from baselines.cost import CostNetwork, LearnedCost, LearnedCostAgent, LearnedCostConfig
 from baselines.idle import IdleConfig, idle_batch, learned_discount, make_idle
 from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE
@@ -159,7 +159,7 @@ class CAMERON(LearnedCostAgent):
         self.cost_buffer = RingBuffer(self.config.cost_buffer_size, shapes, self.device)
         self.exploratory = to_tensors(data.exploratory, self.device, ("obs", "action"))
         self.expert = to_tensors(data.expert, self.device, ("obs", "action"))
-        self.centring = centring_pairs(data, self.device)
+        self.data = data
         self.iteration = 0
         if not self.resume(logger) and self.config.cost_warmup_updates:
             updates = self.config.cost_warmup_updates
@@ -248,7 +248,7 @@ class CAMERON(LearnedCostAgent):
             expert = sample_rows(self.expert, self.config.cost_batch_size, self.generator)
             policy = self.cost_buffer.sample(self.config.cost_batch_size, self.generator)
             loss = self.learned_cost.update(adversarial_cost_loss, expert, policy)
-        self.learned_cost.centre(self.centring)
+        self.learned_cost.centre(self.data)
         return loss.item()
 
     def learner_step(self, updates: int) -> dict[str, float]:

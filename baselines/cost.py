@@ -137,11 +137,20 @@ CENTRING_ROWS = 65_536
 
 
 def centring_pairs(data: OfflineData, device: torch.device) -> dict[str, torch.Tensor]:
-    """Evenly spaced pairs of ``D`` (at most :data:`CENTRING_ROWS`): a fixed set, so centring draws no random
-    numbers and a resumed run centres as the uninterrupted one did."""
-    pairs = to_tensors(data.all(), device, ("obs", "action"))
-    step = max(1, math.ceil(len(pairs["obs"]) / CENTRING_ROWS))
-    return {k: v[::step].clone() for k, v in pairs.items()}
+    """Every ``step``-th pair of ``D_E ++ D_b`` (at most :data:`CENTRING_ROWS`), taken from each part's own rows
+    without joining them: a fixed set, so centring draws no random numbers and a resumed run centres as the
+    uninterrupted one did."""
+    parts = (data.expert, data.exploratory)
+    step = max(1, math.ceil(sum(len(part) for part in parts) / CENTRING_ROWS))
+    chosen, offset = [], 0
+    for part in parts:
+        rows = np.arange((-offset) % step, len(part), step)
+        chosen.append({k: np.asarray(getattr(part, k))[rows] for k in ("obs", "action")})
+        offset += len(part)
+    return {
+        k: torch.as_tensor(np.concatenate([c[k] for c in chosen]), dtype=torch.float32, device=device)
+        for k in ("obs", "action")
+    }
 
 
 CostLoss = Callable[[CostNetwork, dict, dict], torch.Tensor]
@@ -157,6 +166,7 @@ class LearnedCost:
         self.optimiser = fused_adam(self.net.parameters(), config.cost_lr)
         self.config, self.device, self.generator = config, generator.device, generator
         self.shift = 0.0
+        self.centring: dict[str, torch.Tensor] | None = None
 
     def update(self, loss: CostLoss, expert: dict, other: dict) -> torch.Tensor:
         """One optimiser step on ``loss(net, expert, other)``, plus the gradient penalty when it has a weight
@@ -212,13 +222,16 @@ class LearnedCost:
         form = absorbing_reward(self.config.absorbing_cost, self.config.reward_form)
         return self.config.reward_scale * form + self.shift
 
-    def centre(self, pairs: dict[str, torch.Tensor]) -> None:
-        """With ``centre_reward``, set the shift to minus the mean step reward over ``pairs``
-        (:func:`centring_pairs`) at the cost as it is now."""
-        if self.config.centre_reward:
-            self.shift = 0.0
-            with torch.no_grad():
-                self.shift = -self.step_reward(pairs["obs"], pairs["action"]).mean().item()
+    def centre(self, data: OfflineData) -> None:
+        """With ``centre_reward``, set the shift to minus the mean step reward over ``D``'s
+        :func:`centring_pairs` (chosen on the first call and kept) at the cost as it is now; without it, nothing."""
+        if not self.config.centre_reward:
+            return
+        if self.centring is None:
+            self.centring = centring_pairs(data, self.device)
+        self.shift = 0.0
+        with torch.no_grad():
+            self.shift = -self.step_reward(self.centring["obs"], self.centring["action"]).mean().item()
 
     def state_dict(self) -> dict:
         """The network's weights and the optimiser's state."""
@@ -287,7 +300,7 @@ class CostFirstAgent(LearnedCostAgent):
         if not self.resume(logger):
             name = type(self).__name__
             self.learned_cost.train(self.cost_loss(), data, generator, logger, self.config.cost_updates, name)
-        self.learned_cost.centre(centring_pairs(data, self.device))
+        self.learned_cost.centre(data)
         self.train_learner(self.learner_reward(), logger)
 
     def cost_loss(self) -> CostLoss:

@@ -575,6 +575,28 @@ def test_cameron_s_cost_warm_up_tells_the_expert_from_the_exploratory_data_befor
     assert abs(gaps[0]) < 0.05 and gaps[300] > 0.3
 
 
+def test_centring_pairs_are_every_step_th_pair_of_the_joined_data_and_only_a_centred_cost_chooses_them(
+    mixed_data, tmp_path, monkeypatch
+):
+    """The pairs taken from each part's own rows are those of ``D_E ++ D_b`` at a fixed stride, and a cost
+    without ``centre_reward`` neither chooses them nor moves its shift."""
+    import numpy as np
+    import torch
+
+    from baselines import cost
+
+    data = mixed_data[False]
+    monkeypatch.setattr(cost, "CENTRING_ROWS", len(data.all()) // 7)
+    pairs = cost.centring_pairs(data, torch.device("cpu"))
+    joined = data.all()
+    step = int(np.ceil(len(joined) / cost.CENTRING_ROWS))
+    assert step > 1 and len(data.expert) % step != 0
+    for key in ("obs", "action"):
+        assert np.array_equal(pairs[key].numpy(), np.asarray(getattr(joined, key), dtype=np.float32)[::step])
+    agent = fit_smoke("oril", data, tmp_path, overrides=["reward_form=airl"])
+    assert agent.learned_cost.centring is None and agent.learned_cost.shift == 0.0
+
+
 @pytest.mark.parametrize("name", ["oril", "cameron"])
 def test_a_centred_reward_averages_zero_over_the_data_and_shifts_every_reward_alike(name, mixed_data, tmp_path):
     """``centre_reward`` moves the step rewards and the absorbing state's by one constant, the one that makes

@@ -26,7 +26,7 @@ import torch
 
 from baselines.combo import sac_config
 from baselines.common import data_dims
-from baselines.cost import LearnedCost, centring_pairs
+from baselines.cost import LearnedCost
 from offirl_bench.agents import resolve_agent
 from offirl_bench.data import load_offline_data, read_transitions
 from offirl_bench.envs import make_env
@@ -115,7 +115,7 @@ def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: li
     if "cost" in state:
         agent.learned_cost = LearnedCost(agent.dims, agent.config, generator)
         agent.learned_cost.load_state_dict(state["cost"])
-        agent.learned_cost.centre(centring_pairs(data, agent.device))
+        agent.learned_cost.centre(data)
     print(f"{checkpoint}: saved at {state['learner']['updates']} learner updates")
     return agent
 
