@@ -54,6 +54,17 @@ class CameronConfig(LearnedCostConfig):
     every final episode falling at 284-428 steps (``leaderboard/diagnostics/README.md``, ``actor-cosine/``). The
     rule written before they ended (adopt if the three seeds' mean final and last-five mean reach the constant
     rate's 62.7 and 63.2) would need a third seed above 121, so it is decided without one.
+
+    On HalfCheetah the ``standard`` budget changes the cost (``ENV_BUDGETS``, as the paper sets beta per
+    environment): a warm-up of 10k cost updates, 125 cost updates per iteration (5% of the learner's, where the
+    paper's 25 per 500 is 5% too and the standard's 25 per 2500 is 1%), the logit reward and the centred reward.
+    HalfCheetah never terminates, so the cost is the learner's whole signal; with the paper's cost the standard run
+    ended at 10.3, its cost near 0.5 on the policy's states for 55k updates and the policy standing still. Issue 12,
+    session 39, halfcheetah-mixed, the four fields together: seeds 0 and 1 ended at 69.6 and 47.4, last five 56.5
+    and 56.1 (rule written before the runs: both above 25.7, mean 40, last-five mean 30). One or two of them alone
+    did not: warm-up and logit 10.0, 5x cost updates and logit 25.7 (``leaderboard/diagnostics/README.md``,
+    ``cameron-centred/``, ``cost-warmup/``, ``cameron-cost-updates/``). Hopper keeps the paper's cost, where its
+    absorbing state's cost carries the signal (62.7 over three seeds).
     """
 
     iterations: int = 40
@@ -110,6 +121,17 @@ class CameronConfig(LearnedCostConfig):
             "learner.rollout_every": 0,
             "learner.rollout_retain": 20,
         },
+    }
+    ENV_BUDGETS: ClassVar[dict] = {
+        "standard": {
+            **ComboConfig.ENV_BUDGETS["standard"],
+            "HalfCheetah": {
+                "cost_warmup_updates": 10_000,
+                "cost_updates_per_iteration": 125,
+                "reward_form": "airl",
+                "centre_reward": True,
+            },
+        }
     }
     ABLATIONS: ClassVar[dict] = {"the future-state sources (paper Section 6.3)": SOURCES}
     ADDED_DEFAULTS: ClassVar[dict] = {**LearnedCostConfig.ADDED_DEFAULTS, "cost_warmup_updates": 0}

@@ -227,3 +227,24 @@ def test_the_model_based_standard_runs_on_ant_use_beta_nll_under_their_plain_row
     assert cameron_on_ant.config.dynamics.nll_beta == 0.5 and cameron_on_ant.label == "cameron"
     cameron_on_cheetah = plan(RunRequest(agent="cameron", task="halfcheetah-mixed", out_dir=tmp_path))
     assert cameron_on_cheetah.config.dynamics.nll_beta == 0.0 and cameron_on_cheetah.label == "cameron"
+
+
+def test_cameron_s_standard_runs_on_halfcheetah_warm_train_and_centre_the_logit_cost_and_hopper_keeps_the_paper_s(
+    tmp_path,
+):
+    from offirl_bench.runner import RunRequest, plan
+
+    on_cheetah = plan(RunRequest(agent="cameron", task="halfcheetah-mixed", out_dir=tmp_path))
+    cost = on_cheetah.config
+    assert (cost.cost_warmup_updates, cost.cost_updates_per_iteration) == (10_000, 125)
+    assert cost.reward_form == "airl" and cost.centre_reward and on_cheetah.label == "cameron"
+    assert on_cheetah.config.dynamics.nll_beta == 0.0
+    on_ant = plan(RunRequest(agent="cameron", task="ant-mixed", out_dir=tmp_path)).config
+    on_hopper = plan(RunRequest(agent="cameron", task="hopper-mixed", out_dir=tmp_path)).config
+    for paper_cost in (on_ant, on_hopper):
+        assert (paper_cost.cost_warmup_updates, paper_cost.cost_updates_per_iteration) == (0, 25)
+        assert paper_cost.reward_form == "minus_cost" and not paper_cost.centre_reward
+    paper_cost = plan(
+        RunRequest(agent="cameron", task="halfcheetah-mixed", overrides=["centre_reward=false"], out_dir=tmp_path)
+    )
+    assert paper_cost.label == "cameron+centre_reward=False"
