@@ -102,12 +102,14 @@ def print_output_range(critic: EnsembleMLP) -> None:
     print(f"critics' output range: {ranges}; min(Q1, Q2) is at most {min(high):.1f}")
 
 
-def agent_from_checkpoint(checkpoint: Path, agent_name: str, task, overrides: list[str], budget: str = "standard"):
+def agent_from_checkpoint(
+    checkpoint: Path, agent_name: str, task, overrides: list[str], budget: str = "standard", data=None
+):
     """The acting policy (and learned cost) of a model-based agent's checkpoint, at ``budget`` plus ``overrides``;
-    prints the update count it was saved at."""
+    prints the update count it was saved at. ``data`` is the task's offline data, read here when not given."""
     cls = resolve_agent(agent_name)
     agent = cls(task_config(cls, task, budget, overrides), seed=0, device="cpu")
-    data = load_offline_data(task)
+    data = load_offline_data(task) if data is None else data
     agent.dims, generator = data_dims(data), agent.make_generator()
     agent.build(agent.dims, generator)
     state = torch.load(checkpoint, map_location="cpu", weights_only=True)["agent"]
@@ -178,11 +180,12 @@ def main(
     torch.set_num_threads(1)
     if agent_name is None:
         record = json.loads(path.with_suffix(".json").read_text())
-        task = get_task(record["task"])
+        task, data = get_task(record["task"]), None
         agent, checkpoint = resolve_agent(record["agent"]).load(path / "agent.pt"), path / "checkpoint.pt"
     else:
         task, checkpoint = get_task(task_id), path
-        agent = agent_from_checkpoint(checkpoint, agent_name, task, overrides)
+        data = load_offline_data(task)
+        agent = agent_from_checkpoint(checkpoint, agent_name, task, overrides, data=data)
     critic = load_critic(checkpoint, agent)
     if critic.layer_norm:
         print_output_range(critic)
@@ -196,7 +199,7 @@ def main(
             q, reward = episode["q"][t], episode["reward"][t]
             print(f"  t={t:4d}  Q={q:9.2f}  realised={values[t]:9.2f}  reward={reward:7.3f}")
     if starts:
-        print(start_action_values(agent, critic, load_offline_data(task), starts))
+        print(start_action_values(agent, critic, load_offline_data(task) if data is None else data, starts))
     for dataset_id in task.datasets if dataset_pairs else ():
         print(dataset_action_values(agent, critic, dataset_id, dataset_pairs))
 
