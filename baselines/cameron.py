@@ -20,7 +20,7 @@ from torch.nn import functional as F
 from baselines.combo import ComboConfig
 from baselines.common import sample_rows, to_tensors
 from baselines.cost import CostNetwork, LearnedCost, LearnedCostAgent, LearnedCostConfig
-from baselines.idle import IdleConfig, idle_batch, learned_discount, make_idle
+from baselines.idle import IdleConfig, learned_discount, make_idle
 from offirl_bench.buffer import RingBuffer
 from offirl_bench.config import AT_LEAST_ONE, DISCOUNT, NON_NEGATIVE
 from offirl_bench.data import OfflineData
@@ -174,7 +174,14 @@ class CAMERON(LearnedCostAgent):
         self.generator = self.start_learner(data, logger, with_reward=False)
         self.learned_cost = LearnedCost(self.dims, self.config, self.generator)
         self.idle = {
-            name: make_idle(self.learner.real, discount, self.config.idle, self.generator, self.learner.terminated)
+            name: make_idle(
+                self.learner.real,
+                discount,
+                self.config.idle,
+                self.generator,
+                self.learner.terminated,
+                self.learner.expert_rows,
+            )
             for name, discount in self.idle_learners().items()
         }
         shapes = {"obs": (data.obs_dim,), "action": (data.act_dim,)}
@@ -225,7 +232,7 @@ class CAMERON(LearnedCostAgent):
         metrics = {}
         for name, idle in self.idle.items():
             for _ in range(self.config.idle_updates):
-                batch = idle_batch(self.learner.real, self.config.idle.batch_size, self.generator)
+                batch = idle.batch(self.learner.real, self.generator)
                 out = idle.update(batch, self.policy_sample, self.generator)
             metrics.update({f"idle_{name}_{k}": v.item() for k, v in out.items()})
         return metrics

@@ -19,7 +19,7 @@ from typing import ClassVar, Literal
 
 import torch
 
-from baselines.common import TorchAgent, actor_for, data_dims, sample_rows
+from baselines.common import TorchAgent, actor_for, data_dims, row_indices
 from baselines.dynamics import DynamicsConfig, Precision, cached_dynamics, rollout_error
 from baselines.termination import termination_fn
 from offirl_bench.buffer import RingBuffer
@@ -468,14 +468,8 @@ class ComboLearner:
 
     def sample_real(self, n: int) -> dict[str, torch.Tensor]:
         """``n`` real rows: uniform over ``D``, or with ``expert_fraction`` of them from ``D_E``."""
-        fraction = self.config.expert_fraction
-        if fraction < 0 or self.expert_rows == 0:
-            return sample_rows(self.real, n, self.generator)
-        n_expert = int(round(n * fraction))
         size = len(self.real["obs"])
-        expert = torch.randint(self.expert_rows, (n_expert,), generator=self.generator, device=self.device)
-        other = torch.randint(self.expert_rows, size, (n - n_expert,), generator=self.generator, device=self.device)
-        idx = torch.cat([expert, other])
+        idx = row_indices(n, size, self.generator, self.expert_rows, self.config.expert_fraction)
         return {k: v[idx] for k, v in self.real.items()}
 
     def conservative_term(self, sac: SAC, batch: dict, q: torch.Tensor) -> tuple[torch.Tensor, dict]:

@@ -132,6 +132,27 @@ def to_tensors(transitions, device: torch.device, keys=("obs", "action", "next_o
     return {k: torch.as_tensor(np.asarray(getattr(transitions, k), dtype=np.float32), device=device) for k in keys}
 
 
+def row_indices(
+    n: int,
+    size: int,
+    generator: torch.Generator | None,
+    expert_rows: int = 0,
+    expert_fraction: float = -1.0,
+    device: torch.device | None = None,
+) -> torch.Tensor:
+    """``n`` row indices of ``D`` (``size`` rows, the first ``expert_rows`` of them ``D_E``'s, as
+    :meth:`~offirl_bench.data.OfflineData.all` puts them): uniform over ``D``, or with a share ``expert_fraction``
+    from ``D_E`` and the rest from ``D_b``. A negative share, or no expert rows, is the uniform draw. They lie on
+    ``generator``'s device, or without a generator (torch's global one) on ``device``."""
+    device = generator.device if generator is not None else device
+    if expert_fraction < 0 or expert_rows == 0:
+        return torch.randint(size, (n,), generator=generator, device=device)
+    n_expert = int(round(n * expert_fraction))
+    expert = torch.randint(expert_rows, (n_expert,), generator=generator, device=device)
+    other = torch.randint(expert_rows, size, (n - n_expert,), generator=generator, device=device)
+    return torch.cat([expert, other])
+
+
 def sample_rows(tensors: dict[str, torch.Tensor], batch_size: int, generator: torch.Generator) -> dict:
     """A uniform batch of rows, the same rows from every tensor."""
     size = len(next(iter(tensors.values())))

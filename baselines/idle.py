@@ -20,6 +20,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from baselines.common import row_indices
 from offirl_bench.config import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Bound
 from offirl_bench.errors import UserError
 from offirl_bench.nn import (
@@ -55,6 +56,7 @@ class IdleConfig:
         "input_clip": NON_NEGATIVE,
         "evaluator_weight_decay": NON_NEGATIVE,
         "negatives": AT_LEAST_ONE,
+        "expert_fraction": Bound(-1, 1),
     }
 
     hidden: int = 64
@@ -143,6 +145,12 @@ class IdleConfig:
     negatives: int = 64
     """Pairs of ``D`` in each row's softmax under ``evaluator_loss=td_infonce`` (the first of the batch's future
     pairs); one update evaluates E on ``3 x batch_size x negatives`` (condition, pair) rows."""
+    expert_fraction: float = -1.0
+    """Share of every draw from ``D`` (the four of an update's batch, and a resampling pool) taken from the
+    expert's rows ``D_E``, the rest from ``D_b``, as the learner's ``expert_fraction``; negative: uniform over ``D``
+    (the paper). E's odds are then relative to this reweighted marginal, which the pool's draw shares, so the
+    resampling still targets the occupancy; what changes is where E is trained: on the mixed tasks the 10 expert
+    episodes are about 0.5% of ``D``, so E rarely sees the conditions of an expert-level policy's futures."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
@@ -205,9 +213,11 @@ class Idle(nn.Module):
         act_std: torch.Tensor,
         terminated: Callable[[torch.Tensor], torch.Tensor] | None = None,
         data: tuple[torch.Tensor, torch.Tensor] | None = None,
+        expert_rows: int = 0,
     ):
         """``terminated``, the environment's termination rule on raw states, ends composed samples; ``data``, the
-        raw states and actions of ``D``, is where ``sample_by=resampling`` draws its pools."""
+        raw states and actions of ``D``, is where ``sample_by=resampling`` draws its pools; its first
+        ``expert_rows`` rows are ``D_E``'s (for ``expert_fraction``)."""
         super().__init__()
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
         condition_dim = obs_dim + (act_dim if config.condition == "state_action" else 0)
@@ -230,7 +240,7 @@ class Idle(nn.Module):
         self.terminated = terminated
         if config.sample_by == "resampling" and data is None:
             raise ValueError("an Idle that samples by resampling needs the data's states and actions")
-        self.data = data
+        self.data, self.expert_rows = data, expert_rows
 
     def continuation(self, discount: float) -> float:
         """:func:`compose`'s continue probability for the occupancy of ``discount``, at or above the learnt one."""
@@ -351,8 +361,17 @@ class Idle(nn.Module):
     def data_pool(self, size: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``size`` raw ``concat(s, a)`` rows of ``D`` drawn uniformly, a pool for :meth:`resampled`."""
         obs, action = self.data
-        rows = torch.randint(len(obs), (size,), generator=generator, device=obs.device)
+        rows = self.rows(size, len(obs), generator)
         return torch.cat([obs[rows], action[rows]], -1)
+
+    def rows(self, n: int, size: int, generator: torch.Generator | None) -> torch.Tensor:
+        """``n`` row indices of ``D`` (``size`` rows), with ``expert_fraction`` of them from ``D_E`` when set."""
+        device = self.obs_mean.device
+        return row_indices(n, size, generator, self.expert_rows, self.config.expert_fraction, device)
+
+    def batch(self, tensors: dict[str, torch.Tensor], generator: torch.Generator) -> dict:
+        """One update's batch of ``batch_size`` rows from ``D`` (:func:`idle_batch`), drawn by :meth:`rows`."""
+        return idle_batch(tensors, self.config.batch_size, generator, self.rows)
 
     @torch.no_grad()
     def resampled(
@@ -515,12 +534,18 @@ class Idle(nn.Module):
         self.g_opt.load_state_dict(state["g"])
 
 
-def idle_batch(tensors: dict[str, torch.Tensor], batch_size: int, generator: torch.Generator) -> dict:
-    """One Idle batch from ``D`` (``obs``, ``action``, ``next_obs``, ``done`` tensors): four independent draws."""
+def idle_batch(
+    tensors: dict[str, torch.Tensor],
+    batch_size: int,
+    generator: torch.Generator,
+    rows: Callable[[int, int, torch.Generator], torch.Tensor] = row_indices,
+) -> dict:
+    """One Idle batch from ``D`` (``obs``, ``action``, ``next_obs``, ``done`` tensors): four independent draws of
+    ``rows(batch_size, len(D), generator)`` (uniform by default)."""
     size = len(tensors["obs"])
 
     def draw():
-        return torch.randint(size, (batch_size,), generator=generator, device=generator.device)
+        return rows(batch_size, size, generator)
 
     t, future, state, hat = draw(), draw(), draw(), draw()
     return {
@@ -542,12 +567,23 @@ def make_idle(
     config: IdleConfig,
     generator: torch.Generator,
     terminated: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    expert_rows: int = 0,
 ) -> Idle:
     """An Idle learner of the occupancy of ``discount``, standardised on the data's states and actions, its weights
-    drawn from ``generator``; ``terminated``, the environment's termination rule, ends composed samples."""
+    drawn from ``generator``; ``terminated``, the environment's termination rule, ends composed samples; the first
+    ``expert_rows`` rows of the data are ``D_E``'s."""
     obs, action = data_tensors["obs"], data_tensors["action"]
     stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
-    idle = Idle(obs.shape[1], action.shape[1], discount, config, *stats, terminated=terminated, data=(obs, action))
+    idle = Idle(
+        obs.shape[1],
+        action.shape[1],
+        discount,
+        config,
+        *stats,
+        terminated=terminated,
+        data=(obs, action),
+        expert_rows=expert_rows,
+    )
     idle = init_parameters(idle.to(obs.device), generator)
     if idle.evaluator_target is not None:
         idle.evaluator_target.load_state_dict(idle.evaluator.state_dict())

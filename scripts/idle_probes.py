@@ -77,7 +77,7 @@ def pool_probe(policy_name: str, updates: int, fields: list[str]) -> None:
     """E's resampled MMD against the pool's size, after ``updates`` updates."""
     data, real, scale, truth, run = setup(policy_name, parse_overrides(IdleConfig, fields))
     for _ in range(updates):
-        run.idle.update(idle_batch(real, run.config.batch_size, run.generator), run.policy_sample, run.generator)
+        run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
     draws = [
         mmd_squared(data_marginal_pairs(data, 200, np.random.default_rng(100 + k)) / scale, truth.pairs)
         for k in range(5)
@@ -125,7 +125,7 @@ def odds_probe(policy_name: str, fields: list[str]) -> None:
                 flush=True,
             )
             w_c = []
-        out = run.idle.update(idle_batch(real, run.config.batch_size, run.generator), run.policy_sample, run.generator)
+        out = run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
         if "w_c" in out:  # C-learning's bootstrapped odds; td_infonce has none
             w_c.append(out["w_c"].item())
 
@@ -163,7 +163,7 @@ def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
                 flush=True,
             )
         if step < updates:
-            run.idle.update(idle_batch(real, run.config.batch_size, run.generator), run.policy_sample, run.generator)
+            run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
 
 
 def mask_sparse_inputs(idle, sparse: np.ndarray) -> None:

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.idle import IdleConfig, idle_batch, make_idle
+from baselines.common import row_indices
+from baselines.idle import IdleConfig, make_idle
 from offirl_bench.errors import UserError
 
 A, B, K, SA, SE = 0.8, 0.5, -0.4, 0.3, 0.3
@@ -60,14 +61,22 @@ def off_policy_data(n: int, rng) -> dict[str, torch.Tensor]:
     return {"obs": as_tensor(s), "action": as_tensor(a), "next_obs": as_tensor(s_next), "done": torch.zeros(n)}
 
 
-def trained_idle(g: float, generator_loss: str, updates: int = 4000, data=None, condition: str = "state", **fields):
+def trained_idle(
+    g: float,
+    generator_loss: str,
+    updates: int = 4000,
+    data=None,
+    condition: str = "state",
+    expert_rows: int = 0,
+    **fields,
+):
     data = linear_gaussian_data(20_000, np.random.default_rng(0)) if data is None else data
     config = IdleConfig(lr=1e-3, hidden=64, layers=2, generator_loss=generator_loss, condition=condition, **fields)
     generator = torch.Generator().manual_seed(0)
-    idle = make_idle(data, g, config, generator)
+    idle = make_idle(data, g, config, generator, expert_rows=expert_rows)
     policy = behaviour_policy(generator)
     for _ in range(updates):
-        idle.update(idle_batch(data, 256, generator), policy, generator)
+        idle.update(idle.batch(data, generator), policy, generator)
     return idle, generator
 
 
@@ -187,6 +196,34 @@ def test_resampling_the_data_by_e_odds_generates_the_occupancy():
     assert s_plus.mean().item() == pytest.approx(
         true_occupancy_samples(1.5, 3000, np.random.default_rng(3), g).mean(), abs=0.15
     )
+
+
+def test_draws_with_an_expert_share_take_it_from_the_first_rows_and_none_set_is_uniform():
+    generator = torch.Generator().manual_seed(0)
+    rows = row_indices(1000, 50_000, generator, expert_rows=200, expert_fraction=0.25)
+    assert (rows < 200).sum().item() == 250 and rows.max().item() < 50_000
+    for uniform in ({"expert_rows": 0, "expert_fraction": 0.25}, {"expert_rows": 200, "expert_fraction": -1.0}):
+        expected = torch.randint(50_000, (1000,), generator=torch.Generator().manual_seed(1))
+        assert torch.equal(row_indices(1000, 50_000, torch.Generator().manual_seed(1), **uniform), expected)
+    data = linear_gaussian_data(5000, np.random.default_rng(0))
+    idle = make_idle(data, 0.5, IdleConfig(expert_fraction=0.5), generator, expert_rows=100)
+    batch, pool = idle.batch(data, generator), idle.data_pool(400, generator)
+    assert (batch["s_t"].unsqueeze(1) == data["obs"][:100].T).any(1).sum().item() >= 128
+    assert (pool[:, :1] == data["obs"][:100].T).any(1).sum().item() >= 200
+
+
+def test_an_expert_share_of_the_draws_keeps_the_resampled_occupancy():
+    """With half of every draw from a tenth of ``D`` set apart (rows kept with a probability that rises with the
+    state, standing in for the expert's), E's odds are relative to the reweighted marginal, and a pool drawn with
+    the same share still resamples the closed-form occupancy."""
+    g, rng = 0.5, np.random.default_rng(0)
+    data = linear_gaussian_data(20_000, rng)
+    expert = torch.as_tensor(rng.random(20_000) < 0.2 * torch.sigmoid(2 * data["obs"][:, 0]).numpy())
+    first = torch.argsort((~expert).float(), stable=True)
+    data, expert_rows = {k: v[first] for k, v in data.items()}, int(expert.sum())
+    fields = {"sample_by": "resampling", "resample_pool": POOL, "expert_fraction": 0.5}
+    idle, generator = trained_idle(g, "weighted_mle", data=data, expert_rows=expert_rows, **fields)
+    assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
 
 
 def test_clamped_inputs_keep_the_closed_form_and_ignore_values_beyond_the_clamp():

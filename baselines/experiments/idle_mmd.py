@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from baselines.idle import IdleConfig, idle_batch, learned_discount, make_idle
+from baselines.idle import IdleConfig, learned_discount, make_idle
 from baselines.mujoco_state import set_state_from_obs
 from baselines.termination import termination_fn
 from offirl_bench.config import check_config, parse_overrides
@@ -202,7 +202,8 @@ def run_experiment(
     """Train Idle for every (policy, discount, generator loss), writing ``<task>.csv`` and ``<task>.png``."""
     task = get_task(task_id)
     policies_order = {p["name"]: i for i, p in enumerate(policies)}
-    data = load_offline_data(task).all()
+    offline = load_offline_data(task)
+    data, expert_rows = offline.all(), len(offline.expert)
     real, scale, start_index, pool = shared_inputs(data, starts, seed)
     starts_t = torch.as_tensor(data.obs[start_index])
     rows = []
@@ -212,9 +213,8 @@ def run_experiment(
         for loss in generator_losses:
             config = IdleConfig(generator_loss=loss, **(idle_overrides or {}))
             for served in discounts_by_learner(config, discounts):
-                run = IdleRun(
-                    real, actor, max(served), config, starts_t, pool, scale, seed, termination_fn(task.env_id)
-                )
+                terminated = termination_fn(task.env_id)
+                run = IdleRun(real, actor, max(served), config, starts_t, pool, scale, seed, terminated, expert_rows)
                 desc = f"Idle {policy['name']} g={'/'.join(map(str, served))} {loss}"
                 for point in run.train({d: truths[d].pairs for d in served}, updates, eval_every, desc):
                     discount = point.pop("discount")
@@ -257,11 +257,26 @@ class IdleRun:
     every ``eval_every`` updates."""
 
     def __init__(
-        self, real, actor, discount: float, config: IdleConfig, starts, pool, scale: np.ndarray, seed: int, terminated
+        self,
+        real,
+        actor,
+        discount: float,
+        config: IdleConfig,
+        starts,
+        pool,
+        scale: np.ndarray,
+        seed: int,
+        terminated,
+        expert_rows: int = 0,
     ):
+        """``pool`` (uniform over ``D``) is the resampled baseline's, unless ``config.expert_fraction`` reweights
+        the draws from ``D`` (whose first ``expert_rows`` rows are ``D_E``'s): then the run draws a pool of its
+        own with that share, the marginal that E's odds are relative to."""
         self.generator = torch.Generator().manual_seed(seed)  # training's draws
         self.measuring = torch.Generator().manual_seed(seed + 1)  # the measurements', so they leave training alone
-        self.idle = make_idle(real, discount, config, self.generator, terminated)
+        self.idle = make_idle(real, discount, config, self.generator, terminated, expert_rows)
+        if config.expert_fraction >= 0:
+            pool = self.idle.data_pool(len(pool), torch.Generator().manual_seed(seed + 2))
         self.real, self.actor, self.config = real, actor, config
         self.starts, self.pool, self.scale = starts, pool, scale
 
@@ -292,8 +307,7 @@ class IdleRun:
             if step % eval_every == 0:
                 points += [{"discount": d, "updates": step, **self.measure(truth, d)} for d, truth in truths.items()]
             if step < updates:
-                batch = idle_batch(self.real, self.config.batch_size, self.generator)
-                self.idle.update(batch, self.policy_sample, self.generator)
+                self.idle.update(self.idle.batch(self.real, self.generator), self.policy_sample, self.generator)
                 bar.update(1)
         bar.close()
         return points
