@@ -63,8 +63,10 @@ class CameronConfig(LearnedCostConfig):
     session 39, halfcheetah-mixed, the four fields together: seeds 0 and 1 ended at 69.6 and 47.4, last five 56.5
     and 56.1 (rule written before the runs: both above 25.7, mean 40, last-five mean 30). One or two of them alone
     did not: warm-up and logit 10.0, 5x cost updates and logit 25.7 (``leaderboard/diagnostics/README.md``,
-    ``cameron-centred/``, ``cost-warmup/``, ``cameron-cost-updates/``). Hopper keeps the paper's cost, where its
-    absorbing state's cost carries the signal (62.7 over three seeds).
+    ``cameron-centred/``, ``cost-warmup/``, ``cameron-cost-updates/``). The centring is part of the gain: seed 0
+    with the other three fields and no centring ended at 17.0, last five 13.3, its cost on the policy's states at
+    0.81-1.00 to 100k (session 40; the ablation's rule: within 10 of 69.6 and 56.5 would have cleared it). Hopper
+    keeps the paper's cost, where its absorbing state's cost carries the signal (62.7 over three seeds).
     """
 
     iterations: int = 40
