@@ -61,7 +61,8 @@ class CameronConfig(LearnedCostConfig):
     HalfCheetah never terminates, so the cost is the learner's whole signal; with the paper's cost the standard run
     ended at 10.3, its cost near 0.5 on the policy's states for 55k updates and the policy standing still. Issue 12,
     session 39, halfcheetah-mixed, the four fields together: seeds 0 and 1 ended at 69.6 and 47.4, last five 56.5
-    and 56.1 (rule written before the runs: both above 25.7, mean 40, last-five mean 30). One or two of them alone
+    and 56.1 (rule written before the runs: both above 25.7, mean 40, last-five mean 30); seed 2, run after the
+    adoption (session 40), ended at 75.0, last five 71.2, so the row is 64.0 over three seeds. One or two of them alone
     did not: warm-up and logit 10.0, 5x cost updates and logit 25.7 (``leaderboard/diagnostics/README.md``,
     ``cameron-centred/``, ``cost-warmup/``, ``cameron-cost-updates/``). The centring is part of the gain: seed 0
     with the other three fields and no centring ended at 17.0, last five 13.3, its cost on the policy's states at
