@@ -150,7 +150,11 @@ class IdleConfig:
     expert's rows ``D_E``, the rest from ``D_b``, as the learner's ``expert_fraction``; negative: uniform over ``D``
     (the paper). E's odds are then relative to this reweighted marginal, which the pool's draw shares, so the
     resampling still targets the occupancy; what changes is where E is trained: on the mixed tasks the 10 expert
-    episodes are about 0.5% of ``D``, so E rarely sees the conditions of an expert-level policy's futures."""
+    episodes are about 0.5% of ``D``, so E rarely sees the conditions of an expert-level policy's futures.
+    Measured at 0.25 (``leaderboard/idle-mmd/README.md``, session 40): HalfCheetah's expert-level policy is met at
+    g 0.99 for the first time (E's resampled pairs at 0.21x the data marginal, against 0.80x), but the two weaker
+    policies' pairs run away after 2000-4500 updates (to 1.5-2.2x), so 1 of 6 cases is met against 4; Hopper
+    meets 3 of 6 either way. So it stays off."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
