@@ -363,7 +363,8 @@ class Idle(nn.Module):
         return compose(once, s, self._continuation(discount), generator, self.terminated)
 
     def data_pool(self, size: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """``size`` raw ``concat(s, a)`` rows of ``D`` drawn uniformly, a pool for :meth:`resampled`."""
+        """``size`` raw ``concat(s, a)`` rows of ``D`` drawn by :meth:`rows` (uniformly unless ``expert_fraction``
+        is set), a pool for :meth:`resampled`."""
         obs, action = self.data
         rows = self.rows(size, len(obs), generator)
         return torch.cat([obs[rows], action[rows]], -1)
