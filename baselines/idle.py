@@ -154,7 +154,8 @@ class IdleConfig:
     Measured at 0.25 (``leaderboard/idle-mmd/README.md``, session 40): HalfCheetah's expert-level policy is met at
     g 0.99 for the first time (E's resampled pairs at 0.21x the data marginal, against 0.80x), but the two weaker
     policies' pairs run away after 2000-4500 updates (to 1.5-2.2x), so 1 of 6 cases is met against 4; Hopper
-    meets 3 of 6 either way. So it stays off."""
+    meets 3 of 6 either way. At 0.05 HalfCheetah meets 4 of 6, as without it: the weaker policies hold, and the
+    expert-level one comes closer (0.53 and 0.61x against 0.76 and 0.80x) but is not met. So it stays off."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
