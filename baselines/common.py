@@ -155,6 +155,5 @@ def row_indices(
 
 def sample_rows(tensors: dict[str, torch.Tensor], batch_size: int, generator: torch.Generator) -> dict:
     """A uniform batch of rows, the same rows from every tensor."""
-    size = len(next(iter(tensors.values())))
-    idx = torch.randint(size, (batch_size,), generator=generator, device=generator.device)
+    idx = row_indices(batch_size, len(next(iter(tensors.values()))), generator)
     return {k: v[idx] for k, v in tensors.items()}
