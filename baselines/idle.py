@@ -156,6 +156,13 @@ class IdleConfig:
     policies' pairs run away after 2000-4500 updates (to 1.5-2.2x), so 1 of 6 cases is met against 4; Hopper
     meets 3 of 6 either way. At 0.05 HalfCheetah meets 4 of 6, as without it: the weaker policies hold, and the
     expert-level one comes closer (0.53 and 0.61x against 0.76 and 0.80x) but is not met. So it stays off."""
+    expert_draws: Literal["all", "conditions"] = "all"
+    """Which draws from ``D`` take ``expert_fraction``'s share: ``all`` (the four of an update's batch and every
+    resampling pool); ``conditions``: only the two whose states condition E and G (the transitions ``s_t`` and the
+    states ``s``), while the future pairs, the pairs ``s_hat`` and every pool stay uniform over ``D``. Then E is
+    trained more often where the expert-level policies' futures start, and its odds stay relative to ``D``'s own
+    marginal (the classifier's optimum given a condition does not depend on how the conditions are drawn), so no
+    pool holds a share of expert pairs for E to overfit."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
@@ -364,20 +371,34 @@ class Idle(nn.Module):
         return compose(once, s, self._continuation(discount), generator, self.terminated)
 
     def data_pool(self, size: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """``size`` raw ``concat(s, a)`` rows of ``D`` drawn by :meth:`rows` (uniformly unless ``expert_fraction``
-        is set), a pool for :meth:`resampled`."""
+        """``size`` raw ``concat(s, a)`` rows of ``D`` drawn by :meth:`pair_rows` (uniformly unless
+        ``expert_fraction`` is set with ``expert_draws=all``), a pool for :meth:`resampled`."""
         obs, action = self.data
-        rows = self.rows(size, len(obs), generator)
+        rows = self.pair_rows(size, len(obs), generator)
         return torch.cat([obs[rows], action[rows]], -1)
 
     def rows(self, n: int, size: int, generator: torch.Generator | None) -> torch.Tensor:
-        """``n`` row indices of ``D`` (``size`` rows), with ``expert_fraction`` of them from ``D_E`` when set."""
+        """``n`` row indices of ``D`` (``size`` rows) for the states that condition E and G, with
+        ``expert_fraction`` of them from ``D_E`` when set."""
         device = self.obs_mean.device
         return row_indices(n, size, generator, self.expert_rows, self.config.expert_fraction, device)
 
+    def pair_rows(self, n: int, size: int, generator: torch.Generator | None) -> torch.Tensor:
+        """``n`` row indices of ``D`` for future pairs and pools: as :meth:`rows`, or uniform under
+        ``expert_draws=conditions``."""
+        if not self.pools_take_the_share:
+            return row_indices(n, size, generator, device=self.obs_mean.device)
+        return self.rows(n, size, generator)
+
+    @property
+    def pools_take_the_share(self) -> bool:
+        """Whether future pairs and pools are drawn with ``expert_fraction``'s share (else uniform over ``D``)."""
+        return self.config.expert_fraction >= 0 and self.config.expert_draws == "all"
+
     def batch(self, tensors: dict[str, torch.Tensor], generator: torch.Generator) -> dict:
-        """One update's batch of ``batch_size`` rows from ``D`` (:func:`idle_batch`), drawn by :meth:`rows`."""
-        return idle_batch(tensors, self.config.batch_size, generator, self.rows)
+        """One update's batch of ``batch_size`` rows from ``D`` (:func:`idle_batch`): conditions drawn by
+        :meth:`rows`, pairs by :meth:`pair_rows`."""
+        return idle_batch(tensors, self.config.batch_size, generator, self.rows, self.pair_rows)
 
     @torch.no_grad()
     def resampled(
@@ -545,15 +566,14 @@ def idle_batch(
     batch_size: int,
     generator: torch.Generator,
     rows: Callable[[int, int, torch.Generator], torch.Tensor] = row_indices,
+    pair_rows: Callable[[int, int, torch.Generator], torch.Tensor] | None = None,
 ) -> dict:
     """One Idle batch from ``D`` (``obs``, ``action``, ``next_obs``, ``done`` tensors): four independent draws of
-    ``rows(batch_size, len(D), generator)`` (uniform by default)."""
-    size = len(tensors["obs"])
-
-    def draw():
-        return rows(batch_size, size, generator)
-
-    t, future, state, hat = draw(), draw(), draw(), draw()
+    ``batch_size`` row indices, the transitions ``t`` and states ``s`` by ``rows(batch_size, len(D), generator)``
+    (uniform by default), the future pairs and the pairs ``s_hat`` by ``pair_rows`` (by default ``rows``)."""
+    size, pair_rows = len(tensors["obs"]), pair_rows or rows
+    t, future = rows(batch_size, size, generator), pair_rows(batch_size, size, generator)
+    state, hat = rows(batch_size, size, generator), pair_rows(batch_size, size, generator)
     return {
         "s_t": tensors["obs"][t],
         "a_t": tensors["action"][t],

@@ -210,18 +210,28 @@ def test_draws_with_an_expert_share_take_it_from_the_first_rows_and_none_set_is_
     batch, pool = idle.batch(data, generator), idle.data_pool(400, generator)
     assert (batch["s_t"].unsqueeze(1) == data["obs"][:100].T).any(1).sum().item() >= 128
     assert (pool[:, :1] == data["obs"][:100].T).any(1).sum().item() >= 200
+    idle = make_idle(data, 0.5, IdleConfig(expert_fraction=0.5, expert_draws="conditions"), generator, expert_rows=100)
+    batch, pool = idle.batch(data, generator), idle.data_pool(400, generator)
+    in_expert = {
+        k: (v.unsqueeze(1) == data["obs"][:100].T).any(1).sum().item() for k, v in batch.items() if k[0] == "s"
+    }
+    assert in_expert["s_t"] >= 128 and in_expert["s"] >= 128
+    assert in_expert["s_plus"] < 40 and in_expert["s_hat"] < 40  # uniform: 2% of 256 expected
+    assert (pool[:, :1] == data["obs"][:100].T).any(1).sum().item() < 40
 
 
-def test_an_expert_share_of_the_draws_keeps_the_resampled_occupancy():
+@pytest.mark.parametrize("draws", ["all", "conditions"])
+def test_an_expert_share_of_the_draws_keeps_the_resampled_occupancy(draws):
     """With half of every draw from a tenth of ``D`` set apart (rows kept with a probability that rises with the
     state, standing in for the expert's), E's odds are relative to the reweighted marginal, and a pool drawn with
-    the same share still resamples the closed-form occupancy."""
+    the same share still resamples the closed-form occupancy; with the share in the conditions' draws alone, E's
+    odds stay relative to ``D``'s marginal, and a uniform pool resamples it."""
     g, rng = 0.5, np.random.default_rng(0)
     data = linear_gaussian_data(20_000, rng)
     expert = torch.as_tensor(rng.random(20_000) < 0.2 * torch.sigmoid(2 * data["obs"][:, 0]).numpy())
     first = torch.argsort((~expert).float(), stable=True)
     data, expert_rows = {k: v[first] for k, v in data.items()}, int(expert.sum())
-    fields = {"sample_by": "resampling", "resample_pool": POOL, "expert_fraction": 0.5}
+    fields = {"sample_by": "resampling", "resample_pool": POOL, "expert_fraction": 0.5, "expert_draws": draws}
     idle, generator = trained_idle(g, "weighted_mle", data=data, expert_rows=expert_rows, **fields)
     assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
 

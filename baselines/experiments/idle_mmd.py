@@ -270,12 +270,12 @@ class IdleRun:
         expert_rows: int = 0,
     ):
         """``pool`` (uniform over ``D``) is the resampled baseline's, unless ``config.expert_fraction`` reweights
-        the draws from ``D`` (whose first ``expert_rows`` rows are ``D_E``'s): then the run draws a pool of its
-        own with that share, the marginal that E's odds are relative to."""
+        the pools' draws from ``D`` (whose first ``expert_rows`` rows are ``D_E``'s; ``expert_draws=all``): then the
+        run draws a pool of its own with that share, the marginal that E's odds are relative to."""
         self.generator = torch.Generator().manual_seed(seed)  # training's draws
         self.measuring = torch.Generator().manual_seed(seed + 1)  # the measurements', so they leave training alone
         self.idle = make_idle(real, discount, config, self.generator, terminated, expert_rows)
-        if config.expert_fraction >= 0:
+        if self.idle.pools_take_the_share:
             pool = self.idle.data_pool(len(pool), torch.Generator().manual_seed(seed + 2))
         self.real, self.actor, self.config = real, actor, config
         self.starts, self.pool, self.scale = starts, pool, scale
