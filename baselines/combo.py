@@ -480,13 +480,12 @@ class ComboLearner:
         model_obs, model_next = batch["obs"][n:], batch["next_obs"][n:]
         m = len(model_obs)
         obs_rep = model_obs.repeat_interleave(samples, 0)
-        next_rep = model_next.repeat_interleave(samples, 0)
         with torch.no_grad():
             uniform = self.action_low + self.action_range * torch.rand(
                 (m * samples, self.action_range.shape[0]), generator=self.generator, device=self.device
             )
-            pi_now, logp_now = sac.actor.sample(obs_rep, self.generator)
-            pi_next, logp_next = sac.actor.sample(next_rep, self.generator)
+            pi_now, logp_now = sac.actor.sample_repeated(model_obs, samples, self.generator)
+            pi_next, logp_next = sac.actor.sample_repeated(model_next, samples, self.generator)
         states = torch.cat([obs_rep, obs_rep, obs_rep])
         actions = torch.cat([uniform, pi_now, pi_next])
         # q_all: (critic 2, source 3: uniform / pi(s) / pi(s'), model state m, action sample)

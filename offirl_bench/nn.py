@@ -221,7 +221,19 @@ class SquashedGaussianActor(nn.Module):
 
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised action and its log density (with the tanh correction)."""
-        mean, log_std = self.distribution(obs)
+        return self._sample_from(*self.distribution(obs), generator)
+
+    def sample_repeated(
+        self, obs: torch.Tensor, repeats: int, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`sample` at ``obs.repeat_interleave(repeats, 0)`` (the same draws), with the network run once per
+        state of ``obs`` rather than once per row."""
+        mean, log_std = (part.repeat_interleave(repeats, 0) for part in self.distribution(obs))
+        return self._sample_from(mean, log_std, generator)
+
+    def _sample_from(
+        self, mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         noise = torch.randn(mean.shape, generator=generator, device=mean.device)
         pre = mean + log_std.exp() * noise
         return torch.tanh(pre) * self.action_scale + self.action_bias, self._log_density(pre, noise, log_std)
