@@ -162,7 +162,11 @@ class IdleConfig:
     states ``s``), while the future pairs, the pairs ``s_hat`` and every pool stay uniform over ``D``. Then E is
     trained more often where the expert-level policies' futures start, and its odds stay relative to ``D``'s own
     marginal (the classifier's optimum given a condition does not depend on how the conditions are drawn), so no
-    pool holds a share of expert pairs for E to overfit."""
+    pool holds a share of expert pairs for E to overfit. Measured at ``expert_fraction=0.25``
+    (``leaderboard/idle-mmd/README.md``, session 41): Hopper meets all targets in 4 of 6 cases (3 without the
+    share), HalfCheetah in 3 of 6 (4 without); the weaker HalfCheetah policies' resampled pairs no longer run
+    away, and the expert-level one is not met (E-resampled 0.44x the data marginal at g 0.99, where the share in
+    every draw gave 0.21x). By the rule written before the runs it is no gain, so it stays ``all``."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
