@@ -176,6 +176,10 @@ class IdleConfig:
                 "lam must be 0 with evaluator_loss=td_infonce (it weighs the adversarial term of C-learning's "
                 "classifier): set lam=0 too"
             )
+        if self.expert_draws == "conditions" and self.expert_fraction < 0:
+            raise UserError(
+                "expert_draws=conditions places expert_fraction's share, which is off: set expert_fraction too"
+            )
 
 
 PairSampler = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]

@@ -418,6 +418,11 @@ def test_td_infonce_refuses_the_classifiers_adversarial_term():
         IdleConfig(evaluator_loss="td_infonce")
 
 
+def test_expert_draws_without_an_expert_share_is_refused():
+    with pytest.raises(UserError, match="set expert_fraction too"):
+        IdleConfig(expert_draws="conditions")
+
+
 @pytest.mark.parametrize("condition", ["state", "state_action"])
 def test_logits_over_every_pair_equal_e_on_the_concatenated_rows(condition):
     """``_logits_over`` applies E's first layer to conditions and pairs apart; it must give E's logits of the
