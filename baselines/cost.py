@@ -106,7 +106,12 @@ class LearnedCostConfig(ComboConfig):
     of CAMERON's cost steps). A constant shift of every step's reward and of the absorbing state's adds the same
     ``shift / (1 - gamma)`` to every return however early the episode ends, and leaves the conservative term's
     gap as it is, so the learner's objective keeps its optimum; what moves is the level its critics must reach,
-    which layer-normalised critics bound; False: the form's own level (the paper)."""
+    which layer-normalised critics bound; False: the form's own level (the paper). It is part of CAMERON's
+    HalfCheetah standard (an ablation without it ended at 17.0 against 69.6; :class:`~baselines.cameron.CameronConfig`).
+    On Hopper it is not a default: ORIL with ``gail`` centred (hopper-mixed, seed 1, standard budget;
+    ``leaderboard/diagnostics/centre-reward-hopper/``) held its mean Q in training lower than the uncentred run
+    did (220 at 100k, against 516 at 90k) and ended at 88.9, but its curve swung (78.4 at 40k, 5.0 at 85k;
+    last five 39.8), where seed 1's published ``-c`` record ended at 86.1 with a last five of 81.1."""
     cost_gradient_penalty: float = 0.0
     """Weight of a zero-centred gradient penalty on the cost's logit, ``mean ||grad_x z(x^)||^2`` at points ``x^``
     on the lines between the batch's expert and other pairs (Thanh-Tung et al. 2019; DAC uses WGAN-GP's form,
