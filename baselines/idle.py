@@ -395,9 +395,8 @@ class Idle(nn.Module):
     def pair_rows(self, n: int, size: int, generator: torch.Generator | None) -> torch.Tensor:
         """``n`` row indices of ``D`` for future pairs and pools: as :meth:`rows`, or uniform under
         ``expert_draws=conditions``."""
-        if not self.pools_take_the_share:
-            return row_indices(n, size, generator, device=self.obs_mean.device)
-        return self.rows(n, size, generator)
+        share = self.config.expert_fraction if self.pools_take_the_share else -1.0
+        return row_indices(n, size, generator, self.expert_rows, share, self.obs_mean.device)
 
     @property
     def pools_take_the_share(self) -> bool:
