@@ -57,6 +57,7 @@ class IdleConfig:
         "evaluator_weight_decay": NON_NEGATIVE,
         "negatives": AT_LEAST_ONE,
         "expert_fraction": Bound(-1, 1),
+        "pairs_expert_fraction": Bound(-1, 1),
     }
 
     hidden: int = 64
@@ -147,7 +148,7 @@ class IdleConfig:
     pairs); one update evaluates E on ``3 x batch_size x negatives`` (condition, pair) rows."""
     expert_fraction: float = -1.0
     """Share of every draw from ``D`` (the four of an update's batch, and a resampling pool; only the conditions'
-    under ``expert_draws=conditions``) taken from the expert's rows ``D_E``, the rest from ``D_b``, as the
+    under ``expert_draws=conditions``, where the pairs take ``pairs_expert_fraction``'s) taken from the expert's rows ``D_E``, the rest from ``D_b``, as the
     learner's ``expert_fraction``; negative: uniform over ``D`` (the paper). In every draw, E's odds are then
     relative to this reweighted marginal, which the pool's draw shares, so the resampling still targets the
     occupancy; what changes is where E is trained: on the mixed tasks the 10 expert episodes are about 0.5% of
@@ -168,6 +169,11 @@ class IdleConfig:
     share), HalfCheetah in 3 of 6 (4 without); the weaker HalfCheetah policies' resampled pairs no longer run
     away, and the expert-level one is not met (E-resampled 0.44x the data marginal at g 0.99, where the share in
     every draw gave 0.21x). By the rule written before the runs it is no gain, so it stays ``all``."""
+    pairs_expert_fraction: float = -1.0
+    """Under ``expert_draws=conditions``, the share of the future pairs, the pairs ``s_hat`` and every pool taken
+    from ``D_E`` (E's odds are then relative to that reweighted marginal, which the pools share); negative: uniform
+    over ``D``. So the conditions and the pairs can take two shares, a large one where E must learn the
+    expert-level policies' futures and a small one among the negatives."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
@@ -180,6 +186,11 @@ class IdleConfig:
         if self.expert_draws == "conditions" and self.expert_fraction < 0:
             raise UserError(
                 "expert_draws=conditions places expert_fraction's share, which is off: set expert_fraction too"
+            )
+        if self.expert_draws == "all" and self.pairs_expert_fraction >= 0:
+            raise UserError(
+                "pairs_expert_fraction is the pairs' share under expert_draws=conditions (under all they take "
+                "expert_fraction's): set expert_draws=conditions too"
             )
 
 
@@ -381,7 +392,7 @@ class Idle(nn.Module):
 
     def data_pool(self, size: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``size`` raw ``concat(s, a)`` rows of ``D`` drawn by :meth:`pair_rows` (uniformly unless
-        ``expert_fraction`` is set with ``expert_draws=all``), a pool for :meth:`resampled`."""
+        :attr:`pairs_share` is set), a pool for :meth:`resampled`."""
         obs, action = self.data
         rows = self.pair_rows(size, len(obs), generator)
         return torch.cat([obs[rows], action[rows]], -1)
@@ -393,15 +404,20 @@ class Idle(nn.Module):
         return row_indices(n, size, generator, self.expert_rows, self.config.expert_fraction, device)
 
     def pair_rows(self, n: int, size: int, generator: torch.Generator | None) -> torch.Tensor:
-        """``n`` row indices of ``D`` for future pairs and pools: as :meth:`rows`, or uniform under
-        ``expert_draws=conditions``."""
-        share = self.config.expert_fraction if self.pools_take_the_share else -1.0
-        return row_indices(n, size, generator, self.expert_rows, share, self.obs_mean.device)
+        """``n`` row indices of ``D`` for future pairs and pools, with :attr:`pairs_share` of them from ``D_E``."""
+        return row_indices(n, size, generator, self.expert_rows, self.pairs_share, self.obs_mean.device)
+
+    @property
+    def pairs_share(self) -> float:
+        """The share of future pairs and pools drawn from ``D_E`` (negative: uniform over ``D``):
+        ``expert_fraction`` under ``expert_draws=all``, else ``pairs_expert_fraction``."""
+        config = self.config
+        return config.expert_fraction if config.expert_draws == "all" else config.pairs_expert_fraction
 
     @property
     def pools_take_the_share(self) -> bool:
-        """Whether future pairs and pools are drawn with ``expert_fraction``'s share (else uniform over ``D``)."""
-        return self.config.expert_fraction >= 0 and self.config.expert_draws == "all"
+        """Whether future pairs and pools are drawn with a share from ``D_E`` (else uniform over ``D``)."""
+        return self.pairs_share >= 0
 
     def batch(self, tensors: dict[str, torch.Tensor], generator: torch.Generator) -> dict:
         """One update's batch of ``batch_size`` rows from ``D`` (:func:`idle_batch`): conditions drawn by

@@ -212,26 +212,43 @@ def test_draws_with_an_expert_share_take_it_from_the_first_rows_and_none_set_is_
     assert (pool[:, :1] == data["obs"][:100].T).any(1).sum().item() >= 200
     idle = make_idle(data, 0.5, IdleConfig(expert_fraction=0.5, expert_draws="conditions"), generator, expert_rows=100)
     batch, pool = idle.batch(data, generator), idle.data_pool(400, generator)
-    in_expert = {
-        k: (v.unsqueeze(1) == data["obs"][:100].T).any(1).sum().item() for k, v in batch.items() if k[0] == "s"
-    }
+    in_expert = expert_rows_drawn(batch, data["obs"][:100])
     assert in_expert["s_t"] >= 128 and in_expert["s"] >= 128
     assert in_expert["s_plus"] < 40 and in_expert["s_hat"] < 40  # uniform: 2% of 256 expected
     assert (pool[:, :1] == data["obs"][:100].T).any(1).sum().item() < 40
+    config = IdleConfig(expert_fraction=0.5, expert_draws="conditions", pairs_expert_fraction=0.25)
+    idle = make_idle(data, 0.5, config, generator, expert_rows=100)
+    batch, pool = idle.batch(data, generator), idle.data_pool(400, generator)
+    assert expert_rows_drawn(batch, data["obs"][:100]) == {"s_t": 128, "s_plus": 64, "s": 128, "s_hat": 64}
+    assert (pool[:, :1] == data["obs"][:100].T).any(1).sum().item() == 100
 
 
-@pytest.mark.parametrize("draws", ["all", "conditions"])
+def expert_rows_drawn(batch: dict, expert_obs: torch.Tensor) -> dict:
+    """How many of each of the four draws' states in ``batch`` are among the (one-dimensional) ``expert_obs``."""
+    keys = ("s_t", "s_plus", "s", "s_hat")
+    return {k: (batch[k].unsqueeze(1) == expert_obs.T).any(1).sum().item() for k in keys}
+
+
+@pytest.mark.parametrize(
+    "draws",
+    [
+        {"expert_draws": "all"},
+        {"expert_draws": "conditions"},
+        {"expert_draws": "conditions", "pairs_expert_fraction": 0.1},
+    ],
+)
 def test_an_expert_share_of_the_draws_keeps_the_resampled_occupancy(draws):
     """With half of every draw from a tenth of ``D`` set apart (rows kept with a probability that rises with the
     state, standing in for the expert's), E's odds are relative to the reweighted marginal, and a pool drawn with
     the same share still resamples the closed-form occupancy; with the share in the conditions' draws alone, E's
-    odds stay relative to ``D``'s marginal, and a uniform pool resamples it."""
+    odds stay relative to ``D``'s marginal, and a uniform pool resamples it; with a second share in the pairs',
+    they are relative to that marginal, and a pool drawn with it resamples it."""
     g, rng = 0.5, np.random.default_rng(0)
     data = linear_gaussian_data(20_000, rng)
     expert = torch.as_tensor(rng.random(20_000) < 0.2 * torch.sigmoid(2 * data["obs"][:, 0]).numpy())
     first = torch.argsort((~expert).float(), stable=True)
     data, expert_rows = {k: v[first] for k, v in data.items()}, int(expert.sum())
-    fields = {"sample_by": "resampling", "resample_pool": POOL, "expert_fraction": 0.5, "expert_draws": draws}
+    fields = {"sample_by": "resampling", "resample_pool": POOL, "expert_fraction": 0.5, **draws}
     idle, generator = trained_idle(g, "weighted_mle", data=data, expert_rows=expert_rows, **fields)
     assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
 
@@ -418,9 +435,11 @@ def test_td_infonce_refuses_the_classifiers_adversarial_term():
         IdleConfig(evaluator_loss="td_infonce")
 
 
-def test_expert_draws_without_an_expert_share_is_refused():
+def test_expert_draws_without_an_expert_share_or_a_pairs_share_under_all_is_refused():
     with pytest.raises(UserError, match="set expert_fraction too"):
         IdleConfig(expert_draws="conditions")
+    with pytest.raises(UserError, match="set expert_draws=conditions too"):
+        IdleConfig(expert_fraction=0.25, pairs_expert_fraction=0.05)
 
 
 @pytest.mark.parametrize("condition", ["state", "state_action"])

@@ -269,9 +269,9 @@ class IdleRun:
         terminated,
         expert_rows: int = 0,
     ):
-        """``pool`` (uniform over ``D``) is the resampled baseline's, unless ``config.expert_fraction`` reweights
-        the pools' draws from ``D`` (whose first ``expert_rows`` rows are ``D_E``'s; ``expert_draws=all``): then the
-        run draws a pool of its own with that share, the marginal that E's odds are relative to."""
+        """``pool`` (uniform over ``D``) is the resampled baseline's, unless Idle's :attr:`~Idle.pairs_share`
+        reweights the pools' draws from ``D`` (whose first ``expert_rows`` rows are ``D_E``'s): then the run draws a
+        pool of its own with that share, the marginal that E's odds are relative to."""
         self.generator = torch.Generator().manual_seed(seed)  # training's draws
         self.measuring = torch.Generator().manual_seed(seed + 1)  # the measurements', so they leave training alone
         self.idle = make_idle(real, discount, config, self.generator, terminated, expert_rows)
