@@ -173,7 +173,12 @@ class IdleConfig:
     """Under ``expert_draws=conditions``, the share of the future pairs, the pairs ``s_hat`` and every pool taken
     from ``D_E`` (E's odds are then relative to that reweighted marginal, which the pools share); negative: uniform
     over ``D``. So the conditions and the pairs can take two shares, a large one where E must learn the
-    expert-level policies' futures and a small one among the negatives."""
+    expert-level policies' futures and a small one among the negatives.
+    Measured at ``expert_fraction=0.25`` and 0.05 here (``leaderboard/idle-mmd/README.md``, session 42):
+    HalfCheetah meets all targets in 5 of 6 cases, its best (the expert-level policy at g 0.99 for the first
+    time without the weaker ones running away: E-resampled 0.28x the data marginal), but Hopper in 3 of 6
+    against 4 with the pairs uniform. By the rule written before the runs it is no gain for the experiment as a
+    whole, so it stays off."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
