@@ -148,11 +148,11 @@ class IdleConfig:
     pairs); one update evaluates E on ``3 x batch_size x negatives`` (condition, pair) rows."""
     expert_fraction: float = -1.0
     """Share of every draw from ``D`` (the four of an update's batch, and a resampling pool; only the conditions'
-    under ``expert_draws=conditions``, where the pairs take ``pairs_expert_fraction``'s) taken from the expert's rows ``D_E``, the rest from ``D_b``, as the
-    learner's ``expert_fraction``; negative: uniform over ``D`` (the paper). In every draw, E's odds are then
-    relative to this reweighted marginal, which the pool's draw shares, so the resampling still targets the
-    occupancy; what changes is where E is trained: on the mixed tasks the 10 expert episodes are about 0.5% of
-    ``D``, so E rarely sees the conditions of an expert-level policy's futures.
+    under ``expert_draws=conditions``, where the pairs take ``pairs_expert_fraction``'s) taken from the expert's
+    rows ``D_E``, the rest from ``D_b``, as the learner's ``expert_fraction``; negative: uniform over ``D`` (the
+    paper). In every draw, E's odds are then relative to this reweighted marginal, which the pool's draw shares,
+    so the resampling still targets the occupancy; what changes is where E is trained: on the mixed tasks the 10
+    expert episodes are about 0.5% of ``D``, so E rarely sees the conditions of an expert-level policy's futures.
     Measured at 0.25 (``leaderboard/idle-mmd/README.md``, session 40): HalfCheetah's expert-level policy is met at
     g 0.99 for the first time (E's resampled pairs at 0.21x the data marginal, against 0.80x), but the two weaker
     policies' pairs run away after 2000-4500 updates (to 1.5-2.2x), so 1 of 6 cases is met against 4; Hopper
