@@ -108,7 +108,9 @@ class LearnedCostConfig(ComboConfig):
     gap as it is, so the learner's objective keeps its optimum; what moves is the level its critics must reach,
     which layer-normalised critics bound; False: the form's own level (the paper). It is part of CAMERON's
     HalfCheetah standard (an ablation without it ended at 17.0 against 69.6; :class:`~baselines.cameron.CameronConfig`).
-    On Hopper it is not a default: ORIL with ``gail`` centred (hopper-mixed, seed 1, standard budget;
+    ORIL's logit on halfcheetah-mixed (seed 0, ``leaderboard/diagnostics/oril-halfcheetah/``) moved only with it:
+    19.3 at 100k (last five 21.4) centred, -1.3 (last five 0.6) uncentred; neither is a default there. On Hopper
+    it is not a default: ORIL with ``gail`` centred (hopper-mixed, seed 1, standard budget;
     ``leaderboard/diagnostics/centre-reward-hopper/``) held its mean Q in training lower than the uncentred run
     did (220 at 100k, against 516 at 90k) and ended at 88.9, but its curve swung (78.4 at 40k, 5.0 at 85k;
     last five 39.8), where seed 1's published ``-c`` record ended at 86.1 with a last five of 81.1."""
