@@ -66,7 +66,9 @@ class CameronConfig(LearnedCostConfig):
     did not: warm-up and logit 10.0, 5x cost updates and logit 25.7 (``leaderboard/diagnostics/README.md``,
     ``cameron-centred/``, ``cost-warmup/``, ``cameron-cost-updates/``). The centring is part of the gain: seed 0
     with the other three fields and no centring ended at 17.0, last five 13.3, its cost on the policy's states at
-    0.81-1.00 to 100k (session 40; the ablation's rule: within 10 of 69.6 and 56.5 would have cleared it). Hopper
+    0.81-1.00 to 100k (session 40; the ablation's rule: within 10 of 69.6 and 56.5 would have cleared it). The
+    warm-up is not: seed 0 without it ended at 59.6, last five 56.8 (session 42, ``cameron-no-warmup/``, by the
+    same rule); the setting keeps it until a second seed confirms this. Hopper
     keeps the paper's cost, where its absorbing state's cost carries the signal (62.7 over three seeds).
     """
 
