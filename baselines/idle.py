@@ -178,7 +178,8 @@ class IdleConfig:
     HalfCheetah meets all targets in 5 of 6 cases, its best (the expert-level policy at g 0.99 for the first
     time without the weaker ones running away: E-resampled 0.28x the data marginal), but Hopper in 3 of 6
     against 4 with the pairs uniform. By the rule written before the runs it is no gain for the experiment as a
-    whole, so it stays off."""
+    whole, so it stays off. At seed 1 the same setting meets 2 of 6 on each, so a count from one seed does not
+    tell settings apart that differ by one or two cases."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
