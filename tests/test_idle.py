@@ -236,6 +236,7 @@ def expert_rows_drawn(batch: dict, expert_obs: torch.Tensor) -> dict:
         {"expert_draws": "conditions"},
         {"expert_draws": "conditions", "pairs_expert_fraction": 0.1},
     ],
+    ids=["all", "conditions", "conditions-and-pairs"],
 )
 def test_an_expert_share_of_the_draws_keeps_the_resampled_occupancy(draws):
     """With half of every draw from a tenth of ``D`` set apart (rows kept with a probability that rises with the
