@@ -420,11 +420,6 @@ class Idle(nn.Module):
         config = self.config
         return config.expert_fraction if config.expert_draws == "all" else config.pairs_expert_fraction
 
-    @property
-    def pools_take_the_share(self) -> bool:
-        """Whether future pairs and pools are drawn with a share from ``D_E`` (else uniform over ``D``)."""
-        return self.pairs_share >= 0
-
     def batch(self, tensors: dict[str, torch.Tensor], generator: torch.Generator) -> dict:
         """One update's batch of ``batch_size`` rows from ``D`` (:func:`idle_batch`): conditions drawn by
         :meth:`rows`, pairs by :meth:`pair_rows`."""

@@ -275,7 +275,7 @@ class IdleRun:
         self.generator = torch.Generator().manual_seed(seed)  # training's draws
         self.measuring = torch.Generator().manual_seed(seed + 1)  # the measurements', so they leave training alone
         self.idle = make_idle(real, discount, config, self.generator, terminated, expert_rows)
-        if self.idle.pools_take_the_share:
+        if self.idle.pairs_share >= 0:
             pool = self.idle.data_pool(len(pool), torch.Generator().manual_seed(seed + 2))
         self.real, self.actor, self.config = real, actor, config
         self.starts, self.pool, self.scale = starts, pool, scale
