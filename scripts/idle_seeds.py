@@ -7,6 +7,7 @@ E-resampled/marginal (over the data marginal's MMD² at the first point). They a
 is met on average when all three means are at most 0.5. Printed per setting: each case's means with the
 per-seed range of its largest ratio, the count met on average, the count met at every seed, and the mean over
 the cases of the largest averaged ratio (the tie-break of the rule in leaderboard/idle-mmd/README.md).
+``--table`` prints instead one Markdown table of the means, a column per setting.
 
 Run from the repository root: ``.venv/bin/python scripts/idle_seeds.py leaderboard/idle-mmd/FOLDER ...
 --seeds 0 1 2 --tasks halfcheetah-mixed hopper-mixed``.
@@ -14,6 +15,7 @@ Run from the repository root: ``.venv/bin/python scripts/idle_seeds.py leaderboa
 
 import argparse
 import csv
+import os
 import statistics
 from collections import defaultdict
 from pathlib import Path
@@ -43,30 +45,47 @@ def case_ratios(path: Path) -> dict[tuple[str, str], tuple[float, float, float]]
     return ratios
 
 
-def summarise(folder: Path, tasks: list[str], seeds: list[int]) -> None:
-    """Print one setting's averaged ratios, case by case, and its counts."""
-    print(f"{folder.name} (seeds {' '.join(map(str, seeds))})")
-    met_on_average = met_everywhere = 0
-    worst = []
+def averaged(folder: Path, tasks: list[str], seeds: list[int]) -> dict[tuple[str, str, str], tuple[list, list]]:
+    """Per case (environment, policy, discount): the three ratios' means over the seeds, and each seed's largest."""
+    cases = {}
     for task in tasks:
         per_seed = [case_ratios(seed_csv(folder, task, s)) for s in seeds]
         for case in sorted(per_seed[0]):
             runs = [ratios[case] for ratios in per_seed]
             means = [statistics.fmean(r[i] for r in runs) for i in range(3)]
-            largest = [max(r) for r in runs]
-            on_average = max(means) <= TARGET
-            everywhere = max(largest) <= TARGET
-            met_on_average += on_average
-            met_everywhere += everywhere
-            worst.append(max(means))
-            print(
-                f"  {task.split('-')[0]} {case[0]} g {case[1]}: "
-                + " / ".join(f"{m:.2f}" for m in means)
-                + f"  (largest per seed {min(largest):.2f}-{max(largest):.2f}){'  MET' if on_average else ''}"
-            )
-    cases = len(worst)
-    print(f"  met on average {met_on_average} of {cases}; at every seed {met_everywhere}; ", end="")
-    print(f"mean largest ratio {statistics.fmean(worst):.3f}")
+            cases[(task.split("-")[0], *case)] = (means, [max(r) for r in runs])
+    return cases
+
+
+def summarise(folder: Path, tasks: list[str], seeds: list[int]) -> None:
+    """Print one setting's averaged ratios, case by case, and its counts."""
+    print(f"{folder.name} (seeds {' '.join(map(str, seeds))})")
+    cases = averaged(folder, tasks, seeds)
+    for (env, policy, discount), (means, largest) in cases.items():
+        met = "  MET" if max(means) <= TARGET else ""
+        spread = f"(largest per seed {min(largest):.2f}-{max(largest):.2f})"
+        print(f"  {env} {policy} g {discount}: " + " / ".join(f"{m:.2f}" for m in means) + f"  {spread}{met}")
+    on_average = sum(max(means) <= TARGET for means, _ in cases.values())
+    everywhere = sum(max(largest) <= TARGET for _, largest in cases.values())
+    worst = statistics.fmean(max(means) for means, _ in cases.values())
+    print(f"  met on average {on_average} of {len(cases)}; at every seed {everywhere}; mean largest ratio {worst:.3f}")
+
+
+def markdown_table(folders: list[Path], tasks: list[str], seeds: list[int]) -> None:
+    """Print one Markdown table: a row per case, a column per setting (its folder's name less the part all share), the
+    means in bold where the case is met."""
+    settings = [averaged(folder, tasks, seeds) for folder in folders]
+    names = [folder.name for folder in folders]
+    common = len(os.path.commonprefix(names)) if len(names) > 1 else 0
+    print("| case | " + " | ".join(name[common:] or name for name in names) + " |")
+    print("|---" * (len(folders) + 1) + "|")
+    for case in settings[0]:
+        cells = []
+        for cases in settings:
+            means, _ = cases[case]
+            text = " / ".join(f"{m:.2f}" for m in means)
+            cells.append(f"**{text}**" if max(means) <= TARGET else text)
+        print(f"| {case[0]} {case[1]} g {case[2]} | " + " | ".join(cells) + " |")
 
 
 def main() -> None:
@@ -75,7 +94,10 @@ def main() -> None:
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--tasks", nargs="+", default=["halfcheetah-mixed", "hopper-mixed"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--table", action="store_true", help="one Markdown table of every setting's means")
     args = parser.parse_args()
+    if args.table:
+        return markdown_table(args.folders, args.tasks, args.seeds)
     for folder in args.folders:
         summarise(folder, args.tasks, args.seeds)
 
