@@ -72,11 +72,12 @@ def summarise(folder: Path, tasks: list[str], seeds: list[int]) -> None:
 
 
 def markdown_table(folders: list[Path], tasks: list[str], seeds: list[int]) -> None:
-    """Print one Markdown table: a row per case, a column per setting (its folder's name less the part all share), the
+    """Print one Markdown table: a row per case, a column per setting (its folder's name less the words all share), the
     means in bold where the case is met."""
     settings = [averaged(folder, tasks, seeds) for folder in folders]
     names = [folder.name for folder in folders]
-    common = len(os.path.commonprefix(names)) if len(names) > 1 else 0
+    shared = os.path.commonprefix(names) if len(names) > 1 else ""
+    common = shared.rfind("-") + 1  # whole words only
     print("| case | " + " | ".join(name[common:] or name for name in names) + " |")
     print("|---" * (len(folders) + 1) + "|")
     for case in settings[0]:
