@@ -7,7 +7,7 @@ E-resampled/marginal (over the data marginal's MMD² at the first point). They a
 is met on average when all three means are at most 0.5. Printed per setting: each case's means with the
 per-seed range of its largest ratio, the count met on average, the count met at every seed, and the mean over
 the cases of the largest averaged ratio (the tie-break of the rule in leaderboard/idle-mmd/README.md).
-``--table`` prints instead one Markdown table of the means, a column per setting.
+``--table`` prints instead one Markdown table of the means, a column per setting (``--names`` names them).
 
 Run from the repository root: ``.venv/bin/python scripts/idle_seeds.py leaderboard/idle-mmd/FOLDER ...
 --seeds 0 1 2 --tasks halfcheetah-mixed hopper-mixed``.
@@ -71,14 +71,15 @@ def summarise(folder: Path, tasks: list[str], seeds: list[int]) -> None:
     print(f"  met on average {on_average} of {len(cases)}; at every seed {everywhere}; mean largest ratio {worst:.3f}")
 
 
-def markdown_table(folders: list[Path], tasks: list[str], seeds: list[int]) -> None:
-    """Print one Markdown table: a row per case, a column per setting (its folder's name less the words all share), the
-    means in bold where the case is met."""
+def markdown_table(folders: list[Path], tasks: list[str], seeds: list[int], names: list[str] | None = None) -> None:
+    """Print one Markdown table: a row per case, a column per setting, the means in bold where the case is met.
+
+    The columns take ``names``, by default each folder's name less the words all the folders' names share."""
     settings = [averaged(folder, tasks, seeds) for folder in folders]
-    names = [folder.name for folder in folders]
-    shared = os.path.commonprefix(names) if len(names) > 1 else ""
-    common = shared.rfind("-") + 1  # whole words only
-    print("| case | " + " | ".join(name[common:] or name for name in names) + " |")
+    if names is None:
+        shared = os.path.commonprefix([folder.name for folder in folders]) if len(folders) > 1 else ""
+        names = [folder.name[shared.rfind("-") + 1 :] for folder in folders]  # whole words only
+    print("| case | " + " | ".join(names) + " |")
     print("|---" * (len(folders) + 1) + "|")
     for case in settings[0]:
         cells = []
@@ -96,9 +97,12 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=["halfcheetah-mixed", "hopper-mixed"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--table", action="store_true", help="one Markdown table of every setting's means")
+    parser.add_argument("--names", nargs="+", help="the table's column names, one per folder")
     args = parser.parse_args()
+    if args.names is not None and len(args.names) != len(args.folders):
+        parser.error(f"--names takes one name per folder ({len(args.folders)}), got {len(args.names)}")
     if args.table:
-        return markdown_table(args.folders, args.tasks, args.seeds)
+        return markdown_table(args.folders, args.tasks, args.seeds, args.names)
     for folder in args.folders:
         summarise(folder, args.tasks, args.seeds)
 
