@@ -168,7 +168,8 @@ class IdleConfig:
     (``leaderboard/idle-mmd/README.md``, session 41): Hopper meets all targets in 4 of 6 cases (3 without the
     share), HalfCheetah in 3 of 6 (4 without); the weaker HalfCheetah policies' resampled pairs no longer run
     away, and the expert-level one is not met (E-resampled 0.44x the data marginal at g 0.99, where the share in
-    every draw gave 0.21x). By the rule written before the runs it is no gain, so it stays ``all``."""
+    every draw gave 0.21x). By the rule written before the runs it is no gain, so it stays ``all``. Averaged over
+    seeds 0-2 (session 43): 7 of the 12 HalfCheetah and Hopper cases met, against 5 without a share."""
     pairs_expert_fraction: float = -1.0
     """Under ``expert_draws=conditions``, the share of the future pairs, the pairs ``s_hat`` and every pool taken
     from ``D_E`` (E's odds are then relative to that reweighted marginal, which the pools share); negative: uniform
@@ -179,7 +180,10 @@ class IdleConfig:
     time without the weaker ones running away: E-resampled 0.28x the data marginal), but Hopper in 3 of 6
     against 4 with the pairs uniform. By the rule written before the runs it is no gain for the experiment as a
     whole, so it stays off. At seed 1 the same setting meets 2 of 6 on each, so a count from one seed does not
-    tell settings apart that differ by one or two cases."""
+    tell settings apart that differ by one or two cases. Averaged over seeds 0-2 (session 43): 7 of the 12
+    HalfCheetah and Hopper cases, as many as ``expert_draws=conditions`` with the pairs uniform (no share: 5), and
+    the only setting that meets HalfCheetah's expert-level policy at g 0.99 at every seed; by the rule written
+    before the runs the two are not told apart, so it stays off."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
