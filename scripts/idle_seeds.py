@@ -14,11 +14,13 @@ Run from the repository root: ``.venv/bin/python scripts/idle_seeds.py leaderboa
 """
 
 import argparse
-import csv
 import os
 import statistics
+import sys
 from collections import defaultdict
 from pathlib import Path
+
+from baselines.experiments.idle_mmd import read_rows
 
 LAST = 5
 TARGET = 0.5
@@ -31,16 +33,17 @@ def seed_csv(folder: Path, task: str, seed: int) -> Path:
 
 def case_ratios(path: Path) -> dict[tuple[str, str], tuple[float, float, float]]:
     """Per (policy, discount): G/start, G/marginal and E-resampled/marginal from the last five points."""
+    if not path.exists():
+        sys.exit(f"idle_seeds: {path} is missing (run idle-mmd with that --seed and --out first)")
     groups = defaultdict(list)
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            groups[(row["policy"], row["discount"])].append(row)
+    for row in read_rows(path):
+        groups[(row["policy"], f"{row['discount']:g}")].append(row)
     ratios = {}
     for case, rows in groups.items():
-        rows.sort(key=lambda r: int(r["updates"]))
-        generated = statistics.fmean(float(r["mmd"]) for r in rows[-LAST:])
-        resampled = statistics.fmean(float(r["resampled_mmd"]) for r in rows[-LAST:])
-        start, marginal = float(rows[0]["mmd"]), float(rows[0]["marginal_mmd"])
+        rows.sort(key=lambda r: r["updates"])
+        generated = statistics.fmean(r["mmd"] for r in rows[-LAST:])
+        resampled = statistics.fmean(r["resampled_mmd"] for r in rows[-LAST:])
+        start, marginal = rows[0]["mmd"], rows[0]["marginal_mmd"]
         ratios[case] = (generated / start, generated / marginal, resampled / marginal)
     return ratios
 
