@@ -1,4 +1,4 @@
-"""Two probes of one Idle learner on a mixed task (issue 13), beside the idle-mmd experiment's own measurement.
+"""Probes of Idle on a mixed task (issue 13), beside the idle-mmd experiment's own measurement.
 
 ``pool POLICY UPDATES [FIELD=VALUE ...]``: trains Idle (the session-8 setting, plus the fields given) for one policy
 at g 0.9, then measures E's resampled pairs with pools of 1024 to 65536 pairs of ``D`` (four pools each), and the
@@ -20,6 +20,14 @@ Ant's contact forces), each over the data marginal's on the same features, and t
 pairs from the data marginal, and the means of consecutive pairs of them (as ``dims`` takes two draws) over their
 overall mean.
 
+``floor POLICY [G1] [SEED]``: how close a sampler of ``D``'s pairs can come to the g 0.99 truth, with no error of
+E's at all (the start states and truth of the experiment's ``--seed SEED``, default 0). It prints the share of the
+truth's pairs at terminal states, the nearest pairs of ``D`` over the data marginal (the experiment's
+``nearest_data_mmd``), the same with ``D``'s terminal next states (each with the policy's action) among the
+candidates, and three compositions of a perfect ``G1`` step (default 0.9, as ``compose_from``), each step a real
+future of ``G1``: exact (a check on the composition), snapped to its nearest pair of ``D`` and stopped where the
+real step terminated, and snapped and going on (a resampling of ``D``'s pairs never meets a terminal state).
+
 All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment. Run from the
 repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``, or ``TASK=halfcheetah-mixed
 .venv/bin/python scripts/idle_probes.py pool step-0270000 7500 batch_size=1024``.
@@ -34,11 +42,15 @@ import numpy as np
 import torch
 
 from baselines.experiments.idle_mmd import (
+    NEAREST_POOL,
     IdleRun,
     data_marginal_pairs,
     idle_policies,
     measure_truth,
     mmd_squared,
+    nearest_pairs,
+    real_futures,
+    sample_action,
     shared_inputs,
 )
 from baselines.idle import IdleConfig, idle_batch
@@ -188,6 +200,54 @@ def marginal_probe(policy_name: str) -> None:
     print("means of two draws over the mean:", np.round(draws.reshape(10, 2).mean(1) / draws.mean(), 2), flush=True)
 
 
+def floor_probe(policy_name: str, g1: float, seed: int) -> None:
+    """The g 0.99 truth's terminal share, and over the data marginal its nearest pairs of ``D`` (with and without
+    ``D``'s terminal states) and the compositions of a perfect ``g1`` step, exact, snapped and stopped, snapped."""
+    task = get_task(os.environ.get("TASK", "hopper-mixed"))
+    data = load_offline_data(task).all()
+    _, scale, start_index, _ = shared_inputs(data, 200, seed)
+    policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
+    actor, _ = load_actor(policy["path"])
+    starts = data.obs[start_index]
+    truth, ended = real_futures(task.env_id, actor, starts, 0.99, seed)
+    truth = truth / scale
+    draws = [data_marginal_pairs(data, 200, np.random.default_rng(seed + 7 + k)) / scale for k in range(3)]
+    marginal = np.mean([mmd_squared(draw, truth) for draw in draws])
+    candidates = data_marginal_pairs(data, NEAREST_POOL, np.random.default_rng(seed + 3)) / scale
+    with_terminal = np.concatenate([candidates, terminal_pairs(data, actor, seed) / scale])
+    print(f"{policy_name} g 0.99, seed {seed}: truth at terminal states {ended.mean():.2f}, marginal {marginal:.4f}")
+    for label, pool in (("nearest pairs of D", candidates), ("and D's terminal states", with_terminal)):
+        print(f"  {label}: {mmd_squared(nearest_pairs(pool, truth), truth) / marginal:.2f}x", flush=True)
+    snap = lambda pairs: nearest_pairs(candidates, pairs / scale) * scale  # noqa: E731
+    compositions = (("exact", None, True), ("snapped, stopped", snap, True), ("snapped, going on", snap, False))
+    for label, snapped, stop in compositions:
+        composed = composed_futures(task.env_id, actor, starts, g1, seed, snapped, stop) / scale
+        print(f"  composed from g {g1}, {label}: {mmd_squared(composed, truth) / marginal:.2f}x", flush=True)
+
+
+def terminal_pairs(data, actor, seed: int) -> np.ndarray:
+    """``D``'s terminal next states, as many as their share of ``D`` among :data:`NEAREST_POOL` rows, each with an
+    action of the policy."""
+    states = data.next_obs[data.terminated.astype(bool)]
+    rows = np.random.default_rng(seed + 5).integers(len(states), size=round(NEAREST_POOL * data.terminated.mean()))
+    return np.stack([np.concatenate([s, sample_action(actor, s)]) for s in states[rows]])
+
+
+def composed_futures(env_id: str, actor, starts: np.ndarray, g1: float, seed: int, snap, stop: bool) -> np.ndarray:
+    """One g 0.99 future pair per start state, composed of real ``g1`` futures (:func:`real_futures`), each from
+    the last one's state and, with ``snap``, replaced by what it returns; ``stop``: a chain stops at a terminal."""
+    going_on = (0.99 - g1) / (1 - g1)
+    pairs, states = np.zeros((len(starts), starts.shape[1] + actor.act_dim)), starts.copy()
+    rows, rng, step = np.arange(len(starts)), np.random.default_rng(seed + 11), 0
+    while len(rows):
+        future, ended = real_futures(env_id, actor, states[rows], g1, seed * 1000 + step)
+        pairs[rows] = future if snap is None else snap(future)
+        states[rows] = pairs[rows, : starts.shape[1]]
+        keep = rng.random(len(rows)) < going_on
+        rows, step = rows[keep & ~ended] if stop else rows[keep], step + 1
+    return pairs
+
+
 @torch.no_grad()
 def effective_sample_size(run, policy) -> float:
     """The median over the start states of ``1 / sum(p^2)``, ``p`` the resampling's probabilities over the pool."""
@@ -204,5 +264,7 @@ if __name__ == "__main__":
         dims_probe(name, int(rest[0]), rest[1:])
     elif command == "marginal":
         marginal_probe(name)
+    elif command == "floor":
+        floor_probe(name, float(rest[0]) if rest else 0.9, int(rest[1]) if len(rest) > 1 else 0)
     else:
         odds_probe(name, rest)

@@ -131,6 +131,24 @@ def test_nearest_pairs_finds_each_targets_closest_candidate():
     assert np.array_equal(nearest_pairs(candidates, targets, chunk=777), brute)
 
 
+def test_real_futures_flag_the_pairs_at_terminal_states():
+    """A future flagged as ended is at a state Hopper's termination rule ends, and no other one is."""
+    from baselines.experiments.idle_mmd import real_future_pairs, real_futures
+    from baselines.termination import hopper_terminated
+    from offirl_bench.envs import make_env
+    from offirl_bench.nn import SquashedGaussianActor
+
+    env = make_env("Hopper-v5")
+    starts = np.stack([env.reset(seed=k)[0] for k in range(12)])
+    env.close()
+    torch.manual_seed(0)
+    actor = SquashedGaussianActor(starts.shape[1], 3, 8, 1)
+    pairs, ended = real_futures("Hopper-v5", actor, starts, 0.99, seed=0)
+    assert 0 < ended.sum() < len(ended)
+    assert np.array_equal(ended, hopper_terminated(torch.as_tensor(pairs[:, : starts.shape[1]])).numpy())
+    assert np.array_equal(real_future_pairs("Hopper-v5", actor, starts, 0.99, seed=0), pairs)
+
+
 def test_mmd_is_near_zero_for_one_distribution_and_grows_with_a_shift():
     from baselines.experiments.idle_mmd import mmd_squared
 

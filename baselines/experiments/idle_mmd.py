@@ -96,26 +96,34 @@ def mmd_squared(x: np.ndarray, y: np.ndarray) -> float:
 
 def real_future_pairs(env_id: str, actor, starts: np.ndarray, discount: float, seed: int) -> np.ndarray:
     """One on-policy future pair ``concat(s_t, a_t)`` per start state, ``t ~ Geometric(1 - g)``."""
+    return real_futures(env_id, actor, starts, discount, seed)[0]
+
+
+def real_futures(env_id: str, actor, starts: np.ndarray, discount: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`real_future_pairs`, and for each pair whether its episode ended there by termination: a pair at a
+    terminal state (the episode stays at it, as the environment's termination rule ends it)."""
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     env = make_env(env_id)
-    pairs = []
+    pairs, ended = [], []
     for i, start in enumerate(starts):
         env.reset(seed=seed * 100_003 + i)
         set_state_from_obs(env, start)
         horizon = rng.geometric(1 - discount)
-        obs, pair = start, None
+        obs, pair, terminated = start, None, False
         for _ in range(horizon):
-            obs, _, terminated, truncated, _ = env.step(_sample(actor, obs))
-            pair = (obs, _sample(actor, obs))
+            obs, _, terminated, truncated, _ = env.step(sample_action(actor, obs))
+            pair = (obs, sample_action(actor, obs))
             if terminated or truncated:
                 break
         pairs.append(np.concatenate(pair))
+        ended.append(terminated)
     env.close()
-    return np.asarray(pairs)
+    return np.asarray(pairs), np.asarray(ended, dtype=bool)
 
 
-def _sample(actor, obs: np.ndarray) -> np.ndarray:
+def sample_action(actor, obs: np.ndarray) -> np.ndarray:
+    """One action of ``actor`` at a raw state, drawn from torch's global generator."""
     with torch.no_grad():
         return actor.sample(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0][0].numpy()
 
@@ -129,7 +137,7 @@ def data_marginal_pairs(data, n: int, rng: np.random.Generator) -> np.ndarray:
 def successor_pairs(data, start_index: np.ndarray, actor) -> np.ndarray:
     """The data's next state after each start state with the policy's action there: the occupancy of ``g = 0``."""
     next_obs = data.next_obs[start_index]
-    return np.asarray([np.concatenate([s, _sample(actor, s)]) for s in next_obs])
+    return np.asarray([np.concatenate([s, sample_action(actor, s)]) for s in next_obs])
 
 
 def nearest_pairs(candidates: np.ndarray, targets: np.ndarray, chunk: int = 20_000) -> np.ndarray:
