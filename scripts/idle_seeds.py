@@ -7,7 +7,8 @@ E-resampled/marginal (over the data marginal's MMD² at the first point). They a
 is met on average when all three means are at most 0.5. Printed per setting: each case's means with the
 per-seed range of its largest ratio, the count met on average, the count met at every seed, and the mean over
 the cases of the largest averaged ratio (the tie-break of the rule in leaderboard/idle-mmd/README.md).
-``--table`` prints instead one Markdown table of the means, a column per setting (``--names`` names them).
+``--discounts 0.99`` keeps only the cases of those discounts. ``--table`` prints instead one Markdown table of the
+means, a column per setting (``--names`` names them).
 
 Run from the repository root: ``.venv/bin/python scripts/idle_seeds.py leaderboard/idle-mmd/FOLDER ...
 --seeds 0 1 2 --tasks halfcheetah-mixed hopper-mixed``.
@@ -48,22 +49,25 @@ def case_ratios(path: Path) -> dict[tuple[str, str], tuple[float, float, float]]
     return ratios
 
 
-def averaged(folder: Path, tasks: list[str], seeds: list[int]) -> dict[tuple[str, str, str], tuple[list, list]]:
-    """Per case (environment, policy, discount): the three ratios' means over the seeds, and each seed's largest."""
+def averaged(
+    folder: Path, tasks: list[str], seeds: list[int], discounts: list[str] | None = None
+) -> dict[tuple[str, str, str], tuple[list, list]]:
+    """Per case (environment, policy, discount): the three ratios' means over the seeds, and each seed's largest;
+    with ``discounts``, only the cases of those."""
     cases = {}
     for task in tasks:
         per_seed = [case_ratios(seed_csv(folder, task, s)) for s in seeds]
-        for case in sorted(per_seed[0]):
+        for case in sorted(c for c in per_seed[0] if discounts is None or c[1] in discounts):
             runs = [ratios[case] for ratios in per_seed]
             means = [statistics.fmean(r[i] for r in runs) for i in range(3)]
             cases[(task.split("-")[0], *case)] = (means, [max(r) for r in runs])
     return cases
 
 
-def summarise(folder: Path, tasks: list[str], seeds: list[int]) -> None:
+def summarise(folder: Path, tasks: list[str], seeds: list[int], discounts: list[str] | None = None) -> None:
     """Print one setting's averaged ratios, case by case, and its counts."""
     print(f"{folder.name} (seeds {' '.join(map(str, seeds))})")
-    cases = averaged(folder, tasks, seeds)
+    cases = averaged(folder, tasks, seeds, discounts)
     for (env, policy, discount), (means, largest) in cases.items():
         met = "  MET" if max(means) <= TARGET else ""
         spread = f"(largest per seed {min(largest):.2f}-{max(largest):.2f})"
@@ -74,11 +78,17 @@ def summarise(folder: Path, tasks: list[str], seeds: list[int]) -> None:
     print(f"  met on average {on_average} of {len(cases)}; at every seed {everywhere}; mean largest ratio {worst:.3f}")
 
 
-def markdown_table(folders: list[Path], tasks: list[str], seeds: list[int], names: list[str] | None = None) -> None:
+def markdown_table(
+    folders: list[Path],
+    tasks: list[str],
+    seeds: list[int],
+    names: list[str] | None = None,
+    discounts: list[str] | None = None,
+) -> None:
     """Print one Markdown table: a row per case, a column per setting, the means in bold where the case is met.
 
     The columns take ``names``, by default each folder's name less the words all the folders' names share."""
-    settings = [averaged(folder, tasks, seeds) for folder in folders]
+    settings = [averaged(folder, tasks, seeds, discounts) for folder in folders]
     if names is None:
         shared = os.path.commonprefix([folder.name for folder in folders]) if len(folders) > 1 else ""
         names = [folder.name[shared.rfind("-") + 1 :] for folder in folders]  # whole words only
@@ -101,13 +111,14 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--table", action="store_true", help="one Markdown table of every setting's means")
     parser.add_argument("--names", nargs="+", help="the table's column names, one per folder")
+    parser.add_argument("--discounts", nargs="+", help="only the cases of these discounts (as the CSVs write them)")
     args = parser.parse_args()
     if args.names is not None and len(args.names) != len(args.folders):
         parser.error(f"--names takes one name per folder ({len(args.folders)}), got {len(args.names)}")
     if args.table:
-        return markdown_table(args.folders, args.tasks, args.seeds, args.names)
+        return markdown_table(args.folders, args.tasks, args.seeds, args.names, args.discounts)
     for folder in args.folders:
-        summarise(folder, args.tasks, args.seeds)
+        summarise(folder, args.tasks, args.seeds, args.discounts)
 
 
 if __name__ == "__main__":
