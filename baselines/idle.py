@@ -173,7 +173,8 @@ class IdleConfig:
     share), HalfCheetah in 3 of 6 (4 without); the weaker HalfCheetah policies' resampled pairs no longer run
     away, and the expert-level one is not met (E-resampled 0.44x the data marginal at g 0.99, where the share in
     every draw gave 0.21x). By the rule written before the runs it is no gain, so it stays ``all``. Averaged over
-    seeds 0-2 (session 43): 7 of the 12 HalfCheetah and Hopper cases met, against 5 without a share."""
+    seeds 0-2 (session 43): 7 of the 12 HalfCheetah and Hopper cases met, against 5 without a share; over seeds
+    0-4 (session 44): 6."""
     pairs_expert_fraction: float = -1.0
     """Under ``expert_draws=conditions``, the share of the future pairs, the pairs ``s_hat`` and every pool taken
     from ``D_E`` (E's odds are then relative to that reweighted marginal, which the pools share); negative: uniform
@@ -187,7 +188,10 @@ class IdleConfig:
     tell settings apart that differ by one or two cases. Averaged over seeds 0-2 (session 43): 7 of the 12
     HalfCheetah and Hopper cases, as many as ``expert_draws=conditions`` with the pairs uniform (no share: 5), and
     the only setting that meets HalfCheetah's expert-level policy at g 0.99 at every seed; by the rule written
-    before the runs the two are not told apart, so it stays off."""
+    before the runs the two are not told apart. Over seeds 0-4 (session 44) both meet 6 of the 12, and this
+    one's mean largest ratio is 0.032 lower (0.522 against 0.554), past the rule's 0.03: the idle-mmd
+    experiment's best setting. It stays off here, as CAMERON's Idle is the paper's until a setting meets the
+    targets."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
