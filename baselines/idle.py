@@ -117,7 +117,7 @@ class IdleConfig:
     since E's adversarial term takes G's samples. It can only return pairs of ``D``, and none is a terminal state
     (an episode's terminal state is only its last transition's next state), so a composed chain never stops at
     one: for Hopper's weakest Idle policy at g 0.99, a quarter of whose real futures are terminal states, a
-    perfect E composed from g 0.9 comes no closer than 0.47-0.48x the data marginal's MMD² at seeds 0-2 (0.33x
+    perfect E composed from g 0.9 comes no closer than 0.50-0.51x the data marginal's MMD² at seeds 0-2 (0.34x
     from g 0.95; ``scripts/idle_probes.py floor``, session 44)."""
     resample_pool: int = 4096
     """Pairs of ``D`` in the pool of each ``resampling`` draw."""

@@ -21,7 +21,8 @@ pairs from the data marginal, and the means of consecutive pairs of them (as ``d
 overall mean.
 
 ``floor POLICY [G1] [SEED]``: how close a sampler of ``D``'s pairs can come to the g 0.99 truth, with no error of
-E's at all (the start states and truth of the experiment's ``--seed SEED``, default 0). It prints the share of the
+E's at all (the start states, truth and data marginal of the experiment's ``--seed SEED``, default 0, so every
+figure is over the CSV's ``marginal_mmd``). It prints the share of the
 truth's pairs at terminal states, the nearest pairs of ``D`` over the data marginal (the experiment's
 ``nearest_data_mmd``), the same with ``D``'s terminal next states (each with the policy's action) among the
 candidates, and three compositions of a perfect ``G1`` step (default 0.9, as ``compose_from``), each step a real
@@ -48,6 +49,7 @@ from baselines.experiments.idle_mmd import (
     idle_policies,
     measure_truth,
     mmd_squared,
+    nearest_candidates,
     nearest_pairs,
     real_futures,
     sample_action,
@@ -208,21 +210,20 @@ def floor_probe(policy_name: str, g1: float, seed: int) -> None:
     _, scale, start_index, _ = shared_inputs(data, 200, seed)
     policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
     actor, _ = load_actor(policy["path"])
-    starts = data.obs[start_index]
-    truth, ended = real_futures(task.env_id, actor, starts, 0.99, seed)
-    truth = truth / scale
-    draws = [data_marginal_pairs(data, 200, np.random.default_rng(seed + 7 + k)) / scale for k in range(3)]
-    marginal = np.mean([mmd_squared(draw, truth) for draw in draws])
-    candidates = data_marginal_pairs(data, NEAREST_POOL, np.random.default_rng(seed + 3)) / scale
+    truth = measure_truth(task, data, actor, start_index, 0.99, scale, seed)
+    marginal = truth.marginal_mmd
+    candidates = nearest_candidates(data, scale, seed)
     with_terminal = np.concatenate([candidates, terminal_pairs(data, actor, seed) / scale])
-    print(f"{policy_name} g 0.99, seed {seed}: truth at terminal states {ended.mean():.2f}, marginal {marginal:.4f}")
-    for label, pool in (("nearest pairs of D", candidates), ("and D's terminal states", with_terminal)):
-        print(f"  {label}: {mmd_squared(nearest_pairs(pool, truth), truth) / marginal:.2f}x", flush=True)
+    with_terminal_mmd = mmd_squared(nearest_pairs(with_terminal, truth.pairs), truth.pairs)
+    head = f"{policy_name} g 0.99, seed {seed}: truth at terminal states {truth.terminal_share:.2f}"
+    print(f"{head}, marginal {marginal:.4f}")
+    print(f"  nearest pairs of D: {truth.nearest_data_mmd / marginal:.2f}x")
+    print(f"  and D's terminal states: {with_terminal_mmd / marginal:.2f}x")
     snap = lambda pairs: nearest_pairs(candidates, pairs / scale) * scale  # noqa: E731
     compositions = (("exact", None, True), ("snapped, stopped", snap, True), ("snapped, going on", snap, False))
     for label, snapped, stop in compositions:
-        composed = composed_futures(task.env_id, actor, starts, g1, seed, snapped, stop) / scale
-        print(f"  composed from g {g1}, {label}: {mmd_squared(composed, truth) / marginal:.2f}x", flush=True)
+        composed = composed_futures(task.env_id, actor, data.obs[start_index], g1, seed, snapped, stop) / scale
+        print(f"  composed from g {g1}, {label}: {mmd_squared(composed, truth.pairs) / marginal:.2f}x", flush=True)
 
 
 def terminal_pairs(data, actor, seed: int) -> np.ndarray:

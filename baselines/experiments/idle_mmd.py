@@ -163,20 +163,28 @@ class Truth:
     marginal_mmd: float
     successor_mmd: float
     nearest_data_mmd: float
+    terminal_share: float
+    """The share of :attr:`pairs` at terminal states (not a CSV column)."""
 
 
 def measure_truth(task, data, actor, start_index: np.ndarray, discount: float, scale: np.ndarray, seed: int) -> Truth:
     """Real future pairs from the start states (two independent sets) and the learning-free baselines."""
     starts = data.obs[start_index]
-    truth = real_future_pairs(task.env_id, actor, starts, discount, seed) / scale
+    truth, ended = real_futures(task.env_id, actor, starts, discount, seed)
+    truth = truth / scale
     second = real_future_pairs(task.env_id, actor, starts, discount, seed + 1) / scale
     marginal_rng = np.random.default_rng(seed + 2)
     marginal = [data_marginal_pairs(data, len(starts), marginal_rng) / scale for _ in range(MARGINAL_DRAWS)]
     marginal_mmd = float(np.mean([mmd_squared(pairs, truth) for pairs in marginal]))
     successor = successor_pairs(data, start_index, actor) / scale
-    nearest = nearest_pairs(data_marginal_pairs(data, NEAREST_POOL, np.random.default_rng(seed + 3)) / scale, truth)
+    nearest = nearest_pairs(nearest_candidates(data, scale, seed), truth)
     mmds = mmd_squared(truth, second), marginal_mmd, mmd_squared(successor, truth), mmd_squared(nearest, truth)
-    return Truth(truth, *mmds)
+    return Truth(truth, *mmds, terminal_share=float(ended.mean()))
+
+
+def nearest_candidates(data, scale: np.ndarray, seed: int) -> np.ndarray:
+    """The :data:`NEAREST_POOL` pairs of ``D``, in the kernel's units, that ``nearest_data_mmd`` searches."""
+    return data_marginal_pairs(data, NEAREST_POOL, np.random.default_rng(seed + 3)) / scale
 
 
 def shared_inputs(data, starts: int, seed: int) -> tuple[dict, np.ndarray, np.ndarray, torch.Tensor]:
