@@ -58,6 +58,7 @@ class IdleConfig:
         "negatives": AT_LEAST_ONE,
         "expert_fraction": Bound(-1, 1),
         "pairs_expert_fraction": Bound(-1, 1),
+        "state_dims": NON_NEGATIVE,
     }
 
     hidden: int = 64
@@ -192,6 +193,12 @@ class IdleConfig:
     one's mean largest ratio is 0.032 lower (0.522 against 0.554), past the rule's 0.03: the idle-mmd
     experiment's best setting. It stays off here, as CAMERON's Idle is the paper's until a setting meets the
     targets."""
+    state_dims: int = 0
+    """E and G read only the first ``state_dims`` dimensions of every state (0: all of them, the paper). Ant-v5's
+    first 27 are its positions and velocities, the rest its contact forces, so ``state_dims=27`` gives E the
+    observation of Ant-v5 with ``include_cfrc_ext_in_observation=False`` (as D4RL's Ant under MuJoCo 2.0, whose
+    contact forces were zeros), while the policy still acts on the whole one. G then models only those dimensions
+    and cannot give a whole state, so it needs ``sample_by=resampling``, whose pairs are whole rows of ``D``."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
@@ -210,11 +217,22 @@ class IdleConfig:
                 "pairs_expert_fraction is the pairs' share under expert_draws=conditions (under all they take "
                 "expert_fraction's): set expert_draws=conditions too"
             )
+        if self.state_dims > 0 and self.sample_by != "resampling":
+            raise UserError(
+                "state_dims leaves G without the other state dimensions, so it cannot sample whole states: set "
+                "sample_by=resampling too"
+            )
 
 
 PairSampler = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 RESAMPLING_ROWS = 1 << 20
 """Most (state, pool pair) rows one evaluator call of :meth:`Idle.resample` takes; more states go in chunks."""
+
+
+def check_state_dims(state_dims: int, obs_dim: int) -> None:
+    """Refuse a ``state_dims`` beyond the states' ``obs_dim`` dimensions."""
+    if state_dims > obs_dim:
+        raise UserError(f"state_dims={state_dims} is more than the {obs_dim} dimensions of the states")
 
 
 def learned_discount(config: IdleConfig, discount: float) -> float:
@@ -269,15 +287,18 @@ class Idle(nn.Module):
         raw states and actions of ``D``, is where ``sample_by=resampling`` draws its pools; its first
         ``expert_rows`` rows are ``D_E``'s (for ``expert_fraction``)."""
         super().__init__()
+        check_state_dims(config.state_dims, obs_dim)
         self.config, self.obs_dim, self.act_dim = config, obs_dim, act_dim
-        condition_dim = obs_dim + (act_dim if config.condition == "state_action" else 0)
-        self.future_dim = obs_dim + (act_dim if config.future == "state_action" else 0)
+        self.read_dim = config.state_dims or obs_dim
+        """The state dimensions E and G read (``state_dims``)."""
+        condition_dim = self.read_dim + (act_dim if config.condition == "state_action" else 0)
+        self.future_dim = self.read_dim + (act_dim if config.future == "state_action" else 0)
         self.evaluator = mlp(condition_dim + self.future_dim, 1, config.hidden, config.layers)
         self.evaluator_target = copy.deepcopy(self.evaluator).requires_grad_(False) if config.target_tau < 1 else None
         outputs = config.mixture * 2 * self.future_dim + (config.mixture if config.mixture > 1 else 0)
-        self.generator_net = mlp(obs_dim, outputs, config.hidden, config.layers)
-        self.register_buffer("obs_mean", obs_mean.float())
-        self.register_buffer("obs_std", obs_std.float().clamp_min(1e-6))
+        self.generator_net = mlp(self.read_dim, outputs, config.hidden, config.layers)
+        self.register_buffer("obs_mean", obs_mean[: self.read_dim].float())
+        self.register_buffer("obs_std", obs_std[: self.read_dim].float().clamp_min(1e-6))
         self.register_buffer("act_mean", act_mean.float())
         self.register_buffer("act_std", act_std.float().clamp_min(1e-6))
         self.e_opt = fused_adam(self.evaluator.parameters(), config.lr, config.evaluator_weight_decay)
@@ -299,10 +320,10 @@ class Idle(nn.Module):
         return (discount - self.discount) / (1.0 - self.discount)
 
     def _pair(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
-        return torch.cat([(s_plus - self.obs_mean) / self.obs_std, (a_plus - self.act_mean) / self.act_std], -1)
+        return torch.cat([self._state(s_plus), (a_plus - self.act_mean) / self.act_std], -1)
 
     def _state(self, s: torch.Tensor) -> torch.Tensor:
-        return (s - self.obs_mean) / self.obs_std
+        return (s[..., : self.read_dim] - self.obs_mean) / self.obs_std
 
     def _future(self, s_plus: torch.Tensor, a_plus: torch.Tensor) -> torch.Tensor:
         """What E and G see of a raw future pair, standardised: the pair, or with ``future=state`` its state."""

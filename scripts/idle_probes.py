@@ -47,6 +47,7 @@ from baselines.experiments.idle_mmd import (
     IdleRun,
     data_marginal_pairs,
     idle_policies,
+    in_kernel_units,
     measure_truth,
     mmd_squared,
     nearest_candidates,
@@ -93,7 +94,7 @@ def pool_probe(policy_name: str, updates: int, fields: list[str]) -> None:
     for _ in range(updates):
         run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
     draws = [
-        mmd_squared(data_marginal_pairs(data, 200, np.random.default_rng(100 + k)) / scale, truth.pairs)
+        mmd_squared(in_kernel_units(data_marginal_pairs(data, 200, np.random.default_rng(100 + k)), scale), truth.pairs)
         for k in range(5)
     ]
     print("marginal draws", " ".join(f"{m:.4f}" for m in draws), flush=True)
@@ -160,7 +161,7 @@ def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
         parts = (slice(None), dense, sparse)
         return np.array([mmd_squared(pairs[:, c], truth.pairs[:, c]) if pairs[:, c].size else np.nan for c in parts])
 
-    draws = [data_marginal_pairs(data, 200, np.random.default_rng(100 + k)) / scale for k in range(5)]
+    draws = [in_kernel_units(data_marginal_pairs(data, 200, np.random.default_rng(100 + k)), scale) for k in range(5)]
     marginal = np.mean([mmds(pairs) for pairs in draws], 0)
     print(f"{len(sparse)} sparse dimensions; marginal all / dense / sparse", np.round(marginal, 4), flush=True)
     policy = partial(run.policy_sample, generator=run.measuring)
@@ -193,7 +194,9 @@ def marginal_probe(policy_name: str) -> None:
     data, _, scale, truth, _ = setup(policy_name, {"sample_by": "resampling"})
     draws = np.array(
         [
-            mmd_squared(data_marginal_pairs(data, 200, np.random.default_rng(1000 + k)) / scale, truth.pairs)
+            mmd_squared(
+                in_kernel_units(data_marginal_pairs(data, 200, np.random.default_rng(1000 + k)), scale), truth.pairs
+            )
             for k in range(20)
         ]
     )
@@ -213,7 +216,7 @@ def floor_probe(policy_name: str, g1: float, seed: int) -> None:
     truth = measure_truth(task, data, actor, start_index, 0.99, scale, seed)
     marginal = truth.marginal_mmd
     candidates = nearest_candidates(data, scale, seed)
-    with_terminal = np.concatenate([candidates, terminal_pairs(data, actor, seed) / scale])
+    with_terminal = np.concatenate([candidates, in_kernel_units(terminal_pairs(data, actor, seed), scale)])
     with_terminal_mmd = mmd_squared(nearest_pairs(with_terminal, truth.pairs), truth.pairs)
     head = f"{policy_name} g 0.99, seed {seed}: truth at terminal states {truth.terminal_share:.2f}"
     print(f"{head}, marginal {marginal:.4f}")
@@ -222,7 +225,9 @@ def floor_probe(policy_name: str, g1: float, seed: int) -> None:
     snap = lambda pairs: nearest_pairs(candidates, pairs / scale) * scale  # noqa: E731
     compositions = (("exact", None, True), ("snapped, stopped", snap, True), ("snapped, going on", snap, False))
     for label, snapped, stop in compositions:
-        composed = composed_futures(task.env_id, actor, data.obs[start_index], g1, seed, snapped, stop) / scale
+        composed = in_kernel_units(
+            composed_futures(task.env_id, actor, data.obs[start_index], g1, seed, snapped, stop), scale
+        )
         print(f"  composed from g {g1}, {label}: {mmd_squared(composed, truth.pairs) / marginal:.2f}x", flush=True)
 
 

@@ -272,6 +272,55 @@ def test_an_expert_share_of_the_draws_keeps_the_resampled_occupancy(draws):
     assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
 
 
+def test_an_idle_reading_the_first_state_dimensions_keeps_the_closed_form_and_ignores_the_rest():
+    """``state_dims=1`` on states with a second dimension of heavy-tailed noise (as Ant's contact forces are to
+    its positions and velocities): the resampled pairs' first dimension follows the closed-form occupancy, and E's
+    resampling probabilities do not change when the noise of the pool or of the start states does."""
+    g, rng = 0.5, np.random.default_rng(0)
+    data = linear_gaussian_data(20_000, rng)
+    noise = as_tensor(rng.standard_t(2, size=(20_000, 1)))
+    data = {**data, "obs": torch.cat([data["obs"], noise], 1), "next_obs": torch.cat([data["next_obs"], noise], 1)}
+    config = IdleConfig(lr=1e-3, layers=2, generator_loss="weighted_mle", sample_by="resampling", state_dims=1)
+    config.resample_pool = POOL
+    generator = torch.Generator().manual_seed(0)
+    idle = make_idle(data, g, config, generator)
+    policy = lambda s: behaviour_policy(generator)(s[:, :1])  # noqa: E731
+    for _ in range(4000):
+        idle.update(idle.batch(data, generator), policy, generator)
+    for s0 in (-1.5, 1.5):
+        starts = torch.tensor([[s0, 0.0]]).repeat(3000, 1)
+        s_plus, _ = idle.generate(starts, generator, policy=policy)
+        truth = true_occupancy_samples(s0, 3000, np.random.default_rng(2), g)
+        assert s_plus[:, 0].mean().item() == pytest.approx(truth.mean(), abs=0.15)
+        assert s_plus[:, 0].std().item() == pytest.approx(truth.std(), rel=0.25)
+    pool = idle.data_pool(POOL, generator)
+    louder = pool.clone()
+    louder[:, 1] *= 100
+    starts = torch.tensor([[-1.5, 0.0], [1.5, 0.0]])
+    quiet = idle.resampling_probabilities(starts, None, pool)
+    assert torch.equal(quiet, idle.resampling_probabilities(starts, None, louder))
+    assert torch.equal(quiet, idle.resampling_probabilities(starts + torch.tensor([0.0, 30.0]), None, pool))
+
+
+def test_state_dims_past_the_states_or_without_resampling_are_refused(tiny_suite, tmp_path):
+    from baselines.experiments.idle_mmd import in_kernel_units, kernel_scale
+    from offirl_bench.data import load_offline_data
+    from offirl_bench.tasks import get_task
+
+    with pytest.raises(UserError, match="set sample_by=resampling too"):
+        IdleConfig(state_dims=1)
+    data = linear_gaussian_data(100, np.random.default_rng(0))
+    with pytest.raises(UserError, match="more than the 1 dimensions"):
+        make_idle(data, 0.5, IdleConfig(sample_by="resampling", state_dims=2), torch.Generator())
+    hopper = load_offline_data(get_task("hopper-mixed")).all()
+    scale = kernel_scale(hopper, state_dims=5)
+    pairs = np.concatenate([hopper.obs[:7], hopper.action[:7]], 1)
+    assert in_kernel_units(pairs, scale).shape == (7, 5 + 3)
+    assert np.allclose(in_kernel_units(pairs, scale)[:, 5:], pairs[:, 11:] / scale[11:])
+    with pytest.raises(UserError, match="state_dims=12 is more than the 11"):
+        kernel_scale(hopper, state_dims=12)
+
+
 def test_clamped_inputs_keep_the_closed_form_and_ignore_values_beyond_the_clamp():
     """``input_clip`` clamps E's and G's standardised inputs: at 3 standard deviations the linear-Gaussian
     occupancy is still reached, and E gives pairs 5 and 50 standard deviations out the same odds."""

@@ -8,7 +8,8 @@ environment, and the pair at a time drawn from a geometric distribution of
 parameter ``1 - g`` (``t >= 1``) is kept; an episode that ends before that time
 gives its last pair. The reference level is the MMD between two independent
 real sample sets from the same start states. Features are standardised by the
-data's standard deviations before the RBF kernel ``exp(-||x - y||^2 / d)``. The ``mmd`` column is that of
+data's standard deviations before the RBF kernel ``exp(-||x - y||^2 / d)``; under ``--set state_dims=N`` the
+kernel reads, as Idle does, only the first ``N`` state dimensions and the action. The ``mmd`` column is that of
 :meth:`Idle.generate`'s pairs: G's by default, E's resampling (from a fresh pool each draw) under
 ``--set sample_by=resampling``; the ``sample_by`` column says which.
 
@@ -42,7 +43,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from baselines.idle import IdleConfig, learned_discount, make_idle
+from baselines.idle import IdleConfig, check_state_dims, learned_discount, make_idle
 from baselines.mujoco_state import set_state_from_obs
 from baselines.termination import termination_fn
 from offirl_bench.config import check_config, parse_overrides
@@ -171,12 +172,14 @@ def measure_truth(task, data, actor, start_index: np.ndarray, discount: float, s
     """Real future pairs from the start states (two independent sets) and the learning-free baselines."""
     starts = data.obs[start_index]
     truth, ended = real_futures(task.env_id, actor, starts, discount, seed)
-    truth = truth / scale
-    second = real_future_pairs(task.env_id, actor, starts, discount, seed + 1) / scale
+    truth = in_kernel_units(truth, scale)
+    second = in_kernel_units(real_future_pairs(task.env_id, actor, starts, discount, seed + 1), scale)
     marginal_rng = np.random.default_rng(seed + 2)
-    marginal = [data_marginal_pairs(data, len(starts), marginal_rng) / scale for _ in range(MARGINAL_DRAWS)]
+    marginal = [
+        in_kernel_units(data_marginal_pairs(data, len(starts), marginal_rng), scale) for _ in range(MARGINAL_DRAWS)
+    ]
     marginal_mmd = float(np.mean([mmd_squared(pairs, truth) for pairs in marginal]))
-    successor = successor_pairs(data, start_index, actor) / scale
+    successor = in_kernel_units(successor_pairs(data, start_index, actor), scale)
     nearest = nearest_pairs(nearest_candidates(data, scale, seed), truth)
     mmds = mmd_squared(truth, second), marginal_mmd, mmd_squared(successor, truth), mmd_squared(nearest, truth)
     return Truth(truth, *mmds, terminal_share=float(ended.mean()))
@@ -184,19 +187,37 @@ def measure_truth(task, data, actor, start_index: np.ndarray, discount: float, s
 
 def nearest_candidates(data, scale: np.ndarray, seed: int) -> np.ndarray:
     """The :data:`NEAREST_POOL` pairs of ``D``, in the kernel's units, that ``nearest_data_mmd`` searches."""
-    return data_marginal_pairs(data, NEAREST_POOL, np.random.default_rng(seed + 3)) / scale
+    return in_kernel_units(data_marginal_pairs(data, NEAREST_POOL, np.random.default_rng(seed + 3)), scale)
 
 
-def shared_inputs(data, starts: int, seed: int) -> tuple[dict, np.ndarray, np.ndarray, torch.Tensor]:
-    """What every learner of one experiment shares: ``D`` as Idle's tensors, the kernel's feature scale (the data's
-    standard deviations), the indices of the start states and the resampling pool."""
+def kernel_scale(data, state_dims: int = 0) -> np.ndarray:
+    """The kernel's feature scale over ``concat(s, a)``: the data's standard deviations, and infinite for the state
+    dimensions past the first ``state_dims`` (0: none), which :func:`in_kernel_units` then leaves out, so the MMD
+    is measured on what an Idle of :attr:`~baselines.idle.IdleConfig.state_dims` reads."""
+    check_state_dims(state_dims, data.obs.shape[1])
+    scale = np.concatenate([data.obs.std(0), data.action.std(0)]) + 1e-6
+    if state_dims > 0:
+        scale[state_dims : data.obs.shape[1]] = np.inf
+    return scale
+
+
+def in_kernel_units(pairs: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Raw ``concat(s, a)`` rows as the MMD's kernel features: divided by ``scale``, its infinite columns left out."""
+    return (pairs / scale)[:, np.isfinite(scale)]
+
+
+def shared_inputs(
+    data, starts: int, seed: int, state_dims: int = 0
+) -> tuple[dict, np.ndarray, np.ndarray, torch.Tensor]:
+    """What every learner of one experiment shares: ``D`` as Idle's tensors, the kernel's feature scale
+    (:func:`kernel_scale`), the indices of the start states and the resampling pool."""
     real = {
         "obs": torch.as_tensor(data.obs),
         "action": torch.as_tensor(data.action),
         "next_obs": torch.as_tensor(data.next_obs),
         "done": torch.as_tensor(data.terminated, dtype=torch.float32),
     }
-    scale = np.concatenate([data.obs.std(0), data.action.std(0)]) + 1e-6
+    scale = kernel_scale(data, state_dims)
     rng = np.random.default_rng(seed)
     start_index = rng.choice(len(data.obs), starts, replace=False)
     pool = torch.as_tensor(data_marginal_pairs(data, RESAMPLING_POOL, rng), dtype=torch.float32)
@@ -220,7 +241,8 @@ def run_experiment(
     policies_order = {p["name"]: i for i, p in enumerate(policies)}
     offline = load_offline_data(task)
     data, expert_rows = offline.all(), len(offline.expert)
-    real, scale, start_index, pool = shared_inputs(data, starts, seed)
+    state_dims = (idle_overrides or {}).get("state_dims", 0)
+    real, scale, start_index, pool = shared_inputs(data, starts, seed, state_dims)
     starts_t = torch.as_tensor(data.obs[start_index])
     rows = []
     for policy in policies:
@@ -313,7 +335,7 @@ class IdleRun:
 
     def features(self, pairs: tuple[torch.Tensor, torch.Tensor]) -> np.ndarray:
         """``concat(s+, a+)`` in the units of the MMD's kernel."""
-        return torch.cat(pairs, -1).numpy() / self.scale
+        return in_kernel_units(torch.cat(pairs, -1).numpy(), self.scale)
 
     def train(self, truths: dict[float, np.ndarray], updates: int, eval_every: int, desc: str) -> list[dict]:
         """``updates`` Idle updates, with a measurement per discount at 0 and every ``eval_every``."""
