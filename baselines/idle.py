@@ -120,6 +120,14 @@ class IdleConfig:
     one: for Hopper's weakest Idle policy at g 0.99, a quarter of whose real futures are terminal states, a
     perfect E composed from g 0.9 comes no closer than 0.50-0.51x the data marginal's MMD² at seeds 0-2 (0.34x
     from g 0.95; ``scripts/idle_probes.py floor``, session 44)."""
+    terminal_pairs: bool = False
+    """Whether the future pairs E is trained against (and G's ``s_hat``) and every resampling pool also hold ``D``'s
+    terminal states, the next states of its terminal transitions (as many as there are), each with the policy's
+    action there, as the real futures have it. ``False`` (the paper): the pairs are ``D``'s rows, none of which is a
+    terminal state, so a resampling never returns one and a composed chain never stops. E's odds are then relative
+    to the marginal over both, which the pools share. It needs ``terminal=absorbing``, so that a terminal pair
+    holds the mass after it, and the environment's termination rule, which tells the pairs at terminal states
+    apart."""
     resample_pool: int = 4096
     """Pairs of ``D`` in the pool of each ``resampling`` draw."""
     input_clip: float = 0.0
@@ -217,6 +225,11 @@ class IdleConfig:
                 "pairs_expert_fraction is the pairs' share under expert_draws=conditions (under all they take "
                 "expert_fraction's): set expert_draws=conditions too"
             )
+        if self.terminal_pairs and self.terminal != "absorbing":
+            raise UserError(
+                "terminal_pairs puts terminal states among the pairs, which hold the mass after them only under "
+                "terminal=absorbing: set terminal=absorbing too"
+            )
         if self.state_dims > 0 and self.sample_by != "resampling":
             raise UserError(
                 "state_dims leaves G without the other state dimensions, so it cannot sample whole states: set "
@@ -284,7 +297,8 @@ class Idle(nn.Module):
         expert_rows: int = 0,
     ):
         """``terminated``, the environment's termination rule on raw states, ends composed samples; ``data``, the
-        raw states and actions of ``D``, is where ``sample_by=resampling`` draws its pools; its first
+        raw states and actions of ``D`` (and its terminal states under ``terminal_pairs``), is where future pairs and
+        ``sample_by=resampling``'s pools are drawn; its first
         ``expert_rows`` rows are ``D_E``'s (for ``expert_fraction``)."""
         super().__init__()
         check_state_dims(config.state_dims, obs_dim)
@@ -311,6 +325,8 @@ class Idle(nn.Module):
         self.terminated = terminated
         if config.sample_by == "resampling" and data is None:
             raise ValueError("an Idle that samples by resampling needs the data's states and actions")
+        if config.terminal_pairs and terminated is None:
+            raise ValueError("an Idle with terminal_pairs needs the environment's termination rule")
         self.data, self.expert_rows = data, expert_rows
 
     def continuation(self, discount: float) -> float:
@@ -339,7 +355,7 @@ class Idle(nn.Module):
 
     def _policy_actions(self, policy: PolicySampler | None, s: torch.Tensor) -> torch.Tensor:
         if policy is None:
-            raise ValueError("an Idle that models future states alone needs the policy for the future actions")
+            raise ValueError("an Idle of future=state or terminal_pairs needs the policy for the future actions")
         return policy(s)
 
     def _condition(self, s: torch.Tensor, a: torch.Tensor | None) -> torch.Tensor:
@@ -456,7 +472,8 @@ class Idle(nn.Module):
     def batch(self, tensors: dict[str, torch.Tensor], generator: torch.Generator) -> dict:
         """One update's batch of ``batch_size`` rows from ``D`` (:func:`idle_batch`): conditions drawn by
         :meth:`rows`, pairs by :meth:`pair_rows`."""
-        return idle_batch(tensors, self.config.batch_size, generator, self.rows, self.pair_rows)
+        pairs = self.data if self.config.terminal_pairs else None
+        return idle_batch(tensors, self.config.batch_size, generator, self.rows, self.pair_rows, pairs)
 
     @torch.no_grad()
     def resampled(
@@ -468,7 +485,9 @@ class Idle(nn.Module):
         discount: float | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Samples ``(s+, a+)`` of the occupancy of ``discount`` (by default Idle's own): :meth:`resample` from
-        ``pool`` (raw ``concat(s, a)`` rows), composed when ``compose_from`` is set."""
+        ``pool`` (raw ``concat(s, a)`` rows, those at terminal states given the policy's actions under
+        ``terminal_pairs``), composed when ``compose_from`` is set."""
+        pool = torch.cat(self.with_terminal_actions(*pool.split([self.obs_dim, self.act_dim], -1), policy), -1)
 
         def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             actions = policy(states) if self.config.condition == "state_action" else None
@@ -514,6 +533,19 @@ class Idle(nn.Module):
         hidden = (condition @ weight_condition.T + first.bias)[:, None] + (self._clipped(pairs) @ weight_pair.T)[None]
         return rest(hidden).squeeze(-1).float()
 
+    def with_terminal_actions(
+        self, s: torch.Tensor, a: torch.Tensor, policy: PolicySampler | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw pairs ``(s, a)``, where under ``terminal_pairs`` each pair at a terminal state takes the policy's action
+        (a terminal state of ``D`` has no action of its own)."""
+        if not self.config.terminal_pairs:
+            return s, a
+        at_terminal = self.terminated(s)
+        if at_terminal.any():
+            a = a.clone()
+            a[at_terminal] = self._policy_actions(policy, s[at_terminal])
+        return s, a
+
     def _continuation(self, discount: float | None) -> float:
         return self.continue_probability if discount is None else self.continuation(discount)
 
@@ -525,6 +557,10 @@ class Idle(nn.Module):
         ``batch`` holds transitions ``s_t, s_t1, done``, future pairs ``s_plus, a_plus``,
         states ``s`` and pairs ``s_hat, a_hat``, all drawn from ``D``.
         """
+        for pair in ("plus", "hat"):
+            batch[f"s_{pair}"], batch[f"a_{pair}"] = self.with_terminal_actions(
+                batch[f"s_{pair}"], batch[f"a_{pair}"], policy
+            )
         with autocast(batch["s"].device, self.config.precision):
             return self._update(batch, policy, generator)
 
@@ -625,23 +661,26 @@ def idle_batch(
     generator: torch.Generator,
     rows: Callable[[int, int, torch.Generator], torch.Tensor] = row_indices,
     pair_rows: Callable[[int, int, torch.Generator], torch.Tensor] | None = None,
+    pairs: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> dict:
     """One Idle batch from ``D`` (``obs``, ``action``, ``next_obs``, ``done`` tensors): four independent draws of
     ``batch_size`` row indices, the transitions ``t`` and states ``s`` by ``rows(batch_size, len(D), generator)``
-    (uniform by default), the future pairs and the pairs ``s_hat`` by ``pair_rows`` (by default ``rows``)."""
+    (uniform by default), the future pairs and the pairs ``s_hat`` by ``pair_rows`` (by default ``rows``), from
+    ``pairs`` (states and actions) when given, else from ``D``'s rows."""
     size, pair_rows = len(tensors["obs"]), pair_rows or rows
-    t, future = rows(batch_size, size, generator), pair_rows(batch_size, size, generator)
-    state, hat = rows(batch_size, size, generator), pair_rows(batch_size, size, generator)
+    pair_obs, pair_action = pairs or (tensors["obs"], tensors["action"])
+    t, future = rows(batch_size, size, generator), pair_rows(batch_size, len(pair_obs), generator)
+    state, hat = rows(batch_size, size, generator), pair_rows(batch_size, len(pair_obs), generator)
     return {
         "s_t": tensors["obs"][t],
         "a_t": tensors["action"][t],
         "s_t1": tensors["next_obs"][t],
         "done": tensors["done"][t],
-        "s_plus": tensors["obs"][future],
-        "a_plus": tensors["action"][future],
+        "s_plus": pair_obs[future],
+        "a_plus": pair_action[future],
         "s": tensors["obs"][state],
-        "s_hat": tensors["obs"][hat],
-        "a_hat": tensors["action"][hat],
+        "s_hat": pair_obs[hat],
+        "a_hat": pair_action[hat],
     }
 
 
@@ -658,6 +697,7 @@ def make_idle(
     ``expert_rows`` rows of the data are ``D_E``'s."""
     obs, action = data_tensors["obs"], data_tensors["action"]
     stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
+    pairs = terminal_pairs(data_tensors) if config.terminal_pairs else (obs, action)
     idle = Idle(
         obs.shape[1],
         action.shape[1],
@@ -665,10 +705,18 @@ def make_idle(
         config,
         *stats,
         terminated=terminated,
-        data=(obs, action),
+        data=pairs,
         expert_rows=expert_rows,
     )
     idle = init_parameters(idle.to(obs.device), generator)
     if idle.evaluator_target is not None:
         idle.evaluator_target.load_state_dict(idle.evaluator.state_dict())
     return idle
+
+
+def terminal_pairs(data_tensors: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``D``'s states and actions followed by its terminal states (the next states of its terminal transitions),
+    whose actions are placeholders (zeros) that :meth:`Idle.with_terminal_actions` replaces by the policy's."""
+    obs, action, done = data_tensors["obs"], data_tensors["action"], data_tensors["done"]
+    ends = data_tensors["next_obs"][done > 0]
+    return torch.cat([obs, ends]), torch.cat([action, action.new_zeros(len(ends), action.shape[1])])

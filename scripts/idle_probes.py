@@ -27,7 +27,9 @@ truth's pairs at terminal states, the nearest pairs of ``D`` over the data margi
 ``nearest_data_mmd``), the same with ``D``'s terminal next states (each with the policy's action) among the
 candidates, and three compositions of a perfect ``G1`` step (default 0.9, as ``compose_from``), each step a real
 future of ``G1``: exact (a check on the composition), snapped to its nearest pair of ``D`` and stopped where the
-real step terminated, and snapped and going on (a resampling of ``D``'s pairs never meets a terminal state).
+real step terminated, snapped and going on (a resampling of ``D``'s pairs never meets a terminal state), and
+snapped to its nearest among ``D``'s pairs and terminal states and stopped where that is a terminal state (the
+floor of a resampling whose pools hold ``D``'s terminal states).
 
 All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment. Run from the
 repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``, or ``TASK=halfcheetah-mixed
@@ -207,7 +209,8 @@ def marginal_probe(policy_name: str) -> None:
 
 def floor_probe(policy_name: str, g1: float, seed: int) -> None:
     """The g 0.99 truth's terminal share, and over the data marginal its nearest pairs of ``D`` (with and without
-    ``D``'s terminal states) and the compositions of a perfect ``g1`` step, exact, snapped and stopped, snapped."""
+    ``D``'s terminal states) and the compositions of a perfect ``g1`` step: exact, snapped and stopped, snapped,
+    snapped with the terminal states and stopped at them."""
     task = get_task(os.environ.get("TASK", "hopper-mixed"))
     data = load_offline_data(task).all()
     _, scale, start_index, _ = shared_inputs(data, 200, seed)
@@ -223,7 +226,13 @@ def floor_probe(policy_name: str, g1: float, seed: int) -> None:
     print(f"  nearest pairs of D: {truth.nearest_data_mmd / marginal:.2f}x")
     print(f"  and D's terminal states: {with_terminal_mmd / marginal:.2f}x")
     snap = lambda pairs: nearest_pairs(candidates, pairs / scale) * scale  # noqa: E731
-    compositions = (("exact", None, True), ("snapped, stopped", snap, True), ("snapped, going on", snap, False))
+    snap_t = lambda pairs: nearest_pairs(with_terminal, pairs / scale) * scale  # noqa: E731
+    compositions = (
+        ("exact", None, "real"),
+        ("snapped, stopped", snap, "real"),
+        ("snapped, going on", snap, None),
+        ("snapped with D's terminal states, stopped at them", snap_t, "snapped"),
+    )
     for label, snapped, stop in compositions:
         composed = in_kernel_units(
             composed_futures(task.env_id, actor, data.obs[start_index], g1, seed, snapped, stop), scale
@@ -239,16 +248,22 @@ def terminal_pairs(data, actor, seed: int) -> np.ndarray:
     return np.stack([np.concatenate([s, sample_action(actor, s)]) for s in states[rows]])
 
 
-def composed_futures(env_id: str, actor, starts: np.ndarray, g1: float, seed: int, snap, stop: bool) -> np.ndarray:
+def composed_futures(
+    env_id: str, actor, starts: np.ndarray, g1: float, seed: int, snap, stop: str | None
+) -> np.ndarray:
     """One g 0.99 future pair per start state, composed of real ``g1`` futures (:func:`real_futures`), each from
-    the last one's state and, with ``snap``, replaced by what it returns; ``stop``: a chain stops at a terminal."""
+    the last one's state and, with ``snap``, replaced by what it returns. A chain stops where the real step ended
+    at a terminal state (``stop="real"``), where the pair it keeps is one (``"snapped"``), or never (None)."""
     going_on = (0.99 - g1) / (1 - g1)
+    terminal = termination_fn(env_id)
     pairs, states = np.zeros((len(starts), starts.shape[1] + actor.act_dim)), starts.copy()
     rows, rng, step = np.arange(len(starts)), np.random.default_rng(seed + 11), 0
     while len(rows):
         future, ended = real_futures(env_id, actor, states[rows], g1, seed * 1000 + step)
         pairs[rows] = future if snap is None else snap(future)
         states[rows] = pairs[rows, : starts.shape[1]]
+        if stop == "snapped":
+            ended = terminal(torch.as_tensor(states[rows])).numpy()
         keep = rng.random(len(rows)) < going_on
         rows, step = rows[keep & ~ended] if stop else rows[keep], step + 1
     return pairs

@@ -68,12 +68,13 @@ def trained_idle(
     data=None,
     condition: str = "state",
     expert_rows: int = 0,
+    terminated=None,
     **fields,
 ):
     data = linear_gaussian_data(20_000, np.random.default_rng(0)) if data is None else data
     config = IdleConfig(lr=1e-3, hidden=64, layers=2, generator_loss=generator_loss, condition=condition, **fields)
     generator = torch.Generator().manual_seed(0)
-    idle = make_idle(data, g, config, generator, expert_rows=expert_rows)
+    idle = make_idle(data, g, config, generator, terminated, expert_rows)
     policy = behaviour_policy(generator)
     for _ in range(updates):
         idle.update(idle.batch(data, generator), policy, generator)
@@ -385,6 +386,36 @@ def test_an_absorbing_terminal_state_keeps_the_mass_the_dropped_one_loses():
             error[terminal, s0] = abs(generated.mean().item() - truth.mean())
     assert error["absorbing", 0.0] < 0.08 and error["absorbing", 1.5] < 0.08
     assert error["dropped", 1.5] > 0.15
+
+
+def test_terminal_states_among_the_pairs_let_a_resampling_reach_them():
+    """Episodes end where ``s' > 0.6`` and no state of ``D`` is past it, as no state of Hopper's data is a terminal
+    one. With ``terminal_pairs`` a resampling returns terminal states about as often as the Monte Carlo occupancy
+    ends in one (measured: 0.04 and 0.08 too seldom; asserted within 0.1), and its mean matches (within 0.08);
+    without, it can return none, and its mean is low by 0.16-0.20 (asserted: more than 0.12)."""
+    g, edge = 0.8, 0.6
+    data = linear_gaussian_data(40_000, np.random.default_rng(0))
+    data = {k: v[data["obs"][:, 0] <= edge] for k, v in data.items()}
+    data["done"] = (data["next_obs"][:, 0] > edge).float()
+    fields = {"sample_by": "resampling", "resample_pool": POOL, "terminal": "absorbing", "clip_scale": 10.0}
+    stats = {}
+    for with_terminals in (True, False):
+        idle, generator = trained_idle(
+            g, "weighted_mle", data=data, terminated=lambda s: s[..., 0] > edge, terminal_pairs=with_terminals, **fields
+        )
+        for s0 in (0.0, 0.5):
+            generated, _ = idle.generate(torch.full((3000, 1), s0), generator, policy=behaviour_policy(generator))
+            truth = absorbing_occupancy_samples(s0, 3000, np.random.default_rng(2), g, edge)
+            at_terminal = (generated[:, 0] > edge).float().mean().item()
+            stats[with_terminals, s0] = generated.mean().item() - truth.mean(), at_terminal - (truth > edge).mean()
+    for s0 in (0.0, 0.5):
+        assert abs(stats[True, s0][0]) < 0.08 and abs(stats[True, s0][1]) < 0.1
+        assert stats[False, s0][0] < -0.12
+
+
+def test_terminal_pairs_need_an_absorbing_terminal_state():
+    with pytest.raises(UserError, match="set terminal=absorbing too"):
+        IdleConfig(terminal_pairs=True)
 
 
 def test_one_composed_learner_serves_every_discount_above_its_own():
