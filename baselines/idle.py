@@ -119,7 +119,7 @@ class IdleConfig:
     (an episode's terminal state is only its last transition's next state), so a composed chain never stops at
     one: for Hopper's weakest Idle policy at g 0.99, a quarter of whose real futures are terminal states, a
     perfect E composed from g 0.9 comes no closer than 0.50-0.51x the data marginal's MMD² at seeds 0-2 (0.34x
-    from g 0.95; ``scripts/idle_probes.py floor``, session 44)."""
+    from g 0.95; ``scripts/idle_probes.py floor``, session 44); ``terminal_pairs`` adds ``D``'s terminal states."""
     terminal_pairs: bool = False
     """Whether the future pairs E is trained against (and G's ``s_hat``) and every resampling pool also hold ``D``'s
     terminal states, the next states of its terminal transitions (as many as there are), each with the policy's
