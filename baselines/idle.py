@@ -206,7 +206,11 @@ class IdleConfig:
     first 27 are its positions and velocities, the rest its contact forces, so ``state_dims=27`` gives E the
     observation of Ant-v5 with ``include_cfrc_ext_in_observation=False`` (as D4RL's Ant under MuJoCo 2.0, whose
     contact forces were zeros), while the policy still acts on the whole one. G then models only those dimensions
-    and cannot give a whole state, so it needs ``sample_by=resampling``, whose pairs are whole rows of ``D``."""
+    and cannot give a whole state, so it needs ``sample_by=resampling``, whose pairs are whole rows of ``D``.
+    Measured on ant-mixed at 27 with the two shares (``leaderboard/idle-mmd/README.md``, session 45, seeds 0-2):
+    E's drift is gone (no case past 1.2x the data marginal, against 2-5x on all 105 dimensions), but no case is
+    met: the two weaker policies' resampled pairs stay at 0.8-1.0x the marginal, above the one-step successor's
+    0.33-0.90x. So it is off by default, and Ant's observation stays whole."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
