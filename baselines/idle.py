@@ -127,7 +127,11 @@ class IdleConfig:
     terminal state, so a resampling never returns one and a composed chain never stops. E's odds are then relative
     to the marginal over both, which the pools share. It needs ``terminal=absorbing``, so that a terminal pair
     holds the mass after it, and the environment's termination rule, which tells the pairs at terminal states
-    apart."""
+    apart. Measured on hopper-mixed with the two shares (``leaderboard/idle-mmd/README.md``, session 45, seeds
+    0-2): a perfect E's floor for step-0050000 at g 0.99 falls only from 0.50x to 0.43x the data marginal, since
+    ``D``'s terminal states are the random and medium policies' falls; the runs bring that case closer (G/marginal
+    0.80 against 0.88 with ``terminal=absorbing`` alone) without meeting it, and meet 1 of 6 cases against 3, so
+    it is off by default."""
     resample_pool: int = 4096
     """Pairs of ``D`` in the pool of each ``resampling`` draw."""
     input_clip: float = 0.0
