@@ -75,11 +75,11 @@ SETTING = {
 
 
 def setup(policy_name: str, overrides: dict):
-    """The experiment's data, start states, pool and g 0.9 truth for one policy of ``TASK``'s environment, and an
-    untrained IdleRun."""
+    """The experiment's data, start states, pool and g 0.9 truth for one policy of ``TASK``'s environment (the
+    kernel on the state dimensions Idle reads, as in the experiment), and an untrained IdleRun."""
     task = get_task(os.environ.get("TASK", "hopper-mixed"))
     data = load_offline_data(task).all()
-    real, scale, start_index, pool = shared_inputs(data, 200, 0)
+    real, scale, start_index, pool = shared_inputs(data, 200, 0, overrides.get("state_dims", 0))
     policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
     actor, _ = load_actor(policy["path"])
     truth = measure_truth(task, data, actor, start_index, 0.9, scale, 0)
