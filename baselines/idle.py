@@ -212,7 +212,7 @@ class IdleConfig:
     contact forces were zeros), while the policy still acts on the whole one. G then models only those dimensions
     and cannot give a whole state, so it needs ``sample_by=resampling``, whose pairs are whole rows of ``D``.
     Measured on ant-mixed at 27 with the two shares (``leaderboard/idle-mmd/README.md``, session 45, seeds 0-2):
-    E's drift is gone (no case past 1.2x the data marginal, against 2-5x on all 105 dimensions), but no case is
+    E's drift is gone (no case past 1.2x the data marginal, against 2-5x on all 113 features), but no case is
     met: the two weaker policies' resampled pairs stay at 0.8-1.0x the marginal, above the one-step successor's
     0.33-0.90x. So it is off by default, and Ant's observation stays whole."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -541,6 +541,7 @@ class Idle(nn.Module):
         hidden = (condition @ weight_condition.T + first.bias)[:, None] + (self._clipped(pairs) @ weight_pair.T)[None]
         return rest(hidden).squeeze(-1).float()
 
+    @torch.no_grad()
     def with_terminal_actions(
         self, s: torch.Tensor, a: torch.Tensor, policy: PolicySampler | None
     ) -> tuple[torch.Tensor, torch.Tensor]:
