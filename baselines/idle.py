@@ -495,7 +495,8 @@ class Idle(nn.Module):
         """Samples ``(s+, a+)`` of the occupancy of ``discount`` (by default Idle's own): :meth:`resample` from
         ``pool`` (raw ``concat(s, a)`` rows, those at terminal states given the policy's actions under
         ``terminal_pairs``), composed when ``compose_from`` is set."""
-        pool = torch.cat(self.with_terminal_actions(*pool.split([self.obs_dim, self.act_dim], -1), policy), -1)
+        if self.config.terminal_pairs:
+            pool = torch.cat(self.with_terminal_actions(*pool.split([self.obs_dim, self.act_dim], -1), policy), -1)
 
         def once(states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             actions = policy(states) if self.config.condition == "state_action" else None
@@ -706,7 +707,7 @@ def make_idle(
     ``expert_rows`` rows of the data are ``D_E``'s."""
     obs, action = data_tensors["obs"], data_tensors["action"]
     stats = obs.mean(0), obs.std(0), action.mean(0), action.std(0)
-    pairs = terminal_pairs(data_tensors) if config.terminal_pairs else (obs, action)
+    pairs = with_terminal_states(data_tensors) if config.terminal_pairs else (obs, action)
     idle = Idle(
         obs.shape[1],
         action.shape[1],
@@ -723,7 +724,7 @@ def make_idle(
     return idle
 
 
-def terminal_pairs(data_tensors: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+def with_terminal_states(data_tensors: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
     """``D``'s states and actions followed by its terminal states (the next states of its terminal transitions),
     whose actions are placeholders (zeros) that :meth:`Idle.with_terminal_actions` replaces by the policy's."""
     obs, action, done = data_tensors["obs"], data_tensors["action"], data_tensors["done"]

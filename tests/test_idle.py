@@ -303,7 +303,7 @@ def test_an_idle_reading_the_first_state_dimensions_keeps_the_closed_form_and_ig
     assert torch.equal(quiet, idle.resampling_probabilities(starts + torch.tensor([0.0, 30.0]), None, pool))
 
 
-def test_state_dims_past_the_states_or_without_resampling_are_refused(tiny_suite, tmp_path):
+def test_state_dims_past_the_states_or_without_resampling_are_refused(tiny_suite):
     from baselines.experiments.idle_mmd import in_kernel_units, kernel_scale
     from offirl_bench.data import load_offline_data
     from offirl_bench.tasks import get_task
