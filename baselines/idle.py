@@ -477,6 +477,12 @@ class Idle(nn.Module):
         config = self.config
         return config.expert_fraction if config.expert_draws == "all" else config.pairs_expert_fraction
 
+    @property
+    def pools_are_uniform(self) -> bool:
+        """Whether :meth:`data_pool` draws uniformly over ``D``'s rows and nothing else: no :attr:`pairs_share`
+        and no terminal states among the pairs, so a uniform pool of ``D`` is the marginal E's odds are over."""
+        return self.pairs_share < 0 and not self.config.terminal_pairs
+
     def batch(self, tensors: dict[str, torch.Tensor], generator: torch.Generator) -> dict:
         """One update's batch of ``batch_size`` rows from ``D`` (:func:`idle_batch`): conditions drawn by
         :meth:`rows`, pairs by :meth:`pair_rows`."""

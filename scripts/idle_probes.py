@@ -78,14 +78,15 @@ def setup(policy_name: str, overrides: dict):
     """The experiment's data, start states, pool and g 0.9 truth for one policy of ``TASK``'s environment (the
     kernel on the state dimensions Idle reads, as in the experiment), and an untrained IdleRun."""
     task = get_task(os.environ.get("TASK", "hopper-mixed"))
-    data = load_offline_data(task).all()
+    offline = load_offline_data(task)
+    data = offline.all()
     real, scale, start_index, pool = shared_inputs(data, 200, 0, overrides.get("state_dims", 0))
     policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
     actor, _ = load_actor(policy["path"])
     truth = measure_truth(task, data, actor, start_index, 0.9, scale, 0)
     config = IdleConfig(**{**SETTING, **overrides})
     starts = torch.as_tensor(data.obs[start_index])
-    run = IdleRun(real, actor, 0.9, config, starts, pool, scale, 0, termination_fn(task.env_id))
+    run = IdleRun(real, actor, 0.9, config, starts, pool, scale, 0, termination_fn(task.env_id), len(offline.expert))
     print(f"marginal {truth.marginal_mmd:.4f} reference {truth.reference_mmd:.4f} {config}", flush=True)
     return data, real, scale, truth, run
 
@@ -104,7 +105,7 @@ def pool_probe(policy_name: str, updates: int, fields: list[str]) -> None:
     for size in (1024, 4096, 16384, 65536):
         started, values = time.time(), []
         for k in range(4):
-            pool = torch.as_tensor(data_marginal_pairs(data, size, np.random.default_rng(10 + k)), dtype=torch.float32)
+            pool = pool_of(run, data, size, 10 + k)
             resampled = run.idle.resampled(run.starts, pool, policy, run.measuring)
             values.append(mmd_squared(run.features(resampled), truth.pairs))
         print(
@@ -113,6 +114,14 @@ def pool_probe(policy_name: str, updates: int, fields: list[str]) -> None:
             f"{time.time() - started:.0f}s",
             flush=True,
         )
+
+
+def pool_of(run, data, size: int, seed: int) -> torch.Tensor:
+    """``size`` pairs of ``D`` from the marginal E's odds are over: uniform draws, or Idle's own pool where its
+    pools are not uniform (a share of ``D_E``, or ``D``'s terminal states)."""
+    if run.idle.pools_are_uniform:
+        return torch.as_tensor(data_marginal_pairs(data, size, np.random.default_rng(seed)), dtype=torch.float32)
+    return run.idle.data_pool(size, torch.Generator().manual_seed(seed))
 
 
 def odds_probe(policy_name: str, fields: list[str]) -> None:

@@ -307,14 +307,14 @@ class IdleRun:
         terminated,
         expert_rows: int = 0,
     ):
-        """``pool`` (uniform over ``D``) is the resampled baseline's, unless Idle's :attr:`~Idle.pairs_share`
-        reweights the pools' draws from ``D`` (whose first ``expert_rows`` rows are ``D_E``'s) or its pairs hold
-        ``D``'s terminal states (``terminal_pairs``): then the run draws a pool of its own from Idle's pairs, the
+        """``pool`` (uniform over ``D``) is the resampled baseline's, unless Idle's pools are not uniform
+        (:attr:`~Idle.pools_are_uniform`: a share of ``D_E``, whose rows are ``D``'s first ``expert_rows``, or
+        ``D``'s terminal states among the pairs): then the run draws a pool of its own from Idle's pairs, the
         marginal that E's odds are relative to."""
         self.generator = torch.Generator().manual_seed(seed)  # training's draws
         self.measuring = torch.Generator().manual_seed(seed + 1)  # the measurements', so they leave training alone
         self.idle = make_idle(real, discount, config, self.generator, terminated, expert_rows)
-        if self.idle.pairs_share >= 0 or config.terminal_pairs:
+        if not self.idle.pools_are_uniform:
             pool = self.idle.data_pool(len(pool), torch.Generator().manual_seed(seed + 2))
         self.real, self.actor, self.config = real, actor, config
         self.starts, self.pool, self.scale = starts, pool, scale
