@@ -20,6 +20,10 @@ Ant's contact forces), each over the data marginal's on the same features, and t
 pairs from the data marginal, and the means of consecutive pairs of them (as ``dims`` takes two draws) over their
 overall mean.
 
+``nearest POLICY [STATE_DIMS] [SEED]``: how near a pool of ``D``'s pairs lets a resampling come: at g 0.9 and 0.99,
+each real future replaced by its nearest pair in a uniform pool of 1024 to 100k pairs, over the data marginal, on
+the features of the first ``STATE_DIMS`` state dimensions (default all) and the action.
+
 ``floor POLICY [G1] [SEED]``: how close a sampler of ``D``'s pairs can come to the g 0.99 truth, with no error of
 E's at all (the start states, truth and data marginal of the experiment's ``--seed SEED``, default 0, so every
 figure is over the CSV's ``marginal_mmd``). It prints the share of the
@@ -249,6 +253,31 @@ def floor_probe(policy_name: str, g1: float, seed: int) -> None:
         print(f"  composed from g {g1}, {label}: {mmd_squared(composed, truth.pairs) / marginal:.2f}x", flush=True)
 
 
+def nearest_probe(policy_name: str, state_dims: int, seed: int) -> None:
+    """At g 0.9 and 0.99, over the data marginal: each real future replaced by its nearest pair among uniform pools
+    of ``D`` of 1024 to 100k pairs (one pool shared by all start states, as a resampling's is; three pools each),
+    on the kernel's features of ``state_dims`` (0: all)."""
+    task = get_task(os.environ.get("TASK", "hopper-mixed"))
+    data = load_offline_data(task).all()
+    _, scale, start_index, _ = shared_inputs(data, 200, seed, state_dims)
+    policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
+    actor, _ = load_actor(policy["path"])
+    for discount in (0.9, 0.99):
+        truth = measure_truth(task, data, actor, start_index, discount, scale, seed)
+        ratios = {
+            size: [
+                mmd_squared(nearest_pairs(pool, truth.pairs), truth.pairs) / truth.marginal_mmd
+                for pool in (
+                    in_kernel_units(data_marginal_pairs(data, size, np.random.default_rng(seed + 20 + k)), scale)
+                    for k in range(3)
+                )
+            ]
+            for size in (1024, 4096, 16384, 100_000)
+        }
+        cells = "  ".join(f"{size}: {np.mean(r):.2f}x ({min(r):.2f}-{max(r):.2f})" for size, r in ratios.items())
+        print(f"{policy_name} g {discount}, marginal {truth.marginal_mmd:.4f}; nearest in pools of {cells}", flush=True)
+
+
 def terminal_pairs(data, actor, seed: int) -> np.ndarray:
     """``D``'s terminal next states, as many as their share of ``D`` among :data:`NEAREST_POOL` rows, each with an
     action of the policy."""
@@ -294,6 +323,8 @@ if __name__ == "__main__":
         dims_probe(name, int(rest[0]), rest[1:])
     elif command == "marginal":
         marginal_probe(name)
+    elif command == "nearest":
+        nearest_probe(name, int(rest[0]) if rest else 0, int(rest[1]) if len(rest) > 1 else 0)
     elif command == "floor":
         floor_probe(name, float(rest[0]) if rest else 0.9, int(rest[1]) if len(rest) > 1 else 0)
     else:
