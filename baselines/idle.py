@@ -215,6 +215,11 @@ class IdleConfig:
     E's drift is gone (no case past 1.2x the data marginal, against 2-5x on all 113 features), but no case is
     met: the two weaker policies' resampled pairs stay at 0.8-1.0x the marginal, above the one-step successor's
     0.33-0.90x. So it is off by default, and Ant's observation stays whole."""
+    evaluator_distances: bool = False
+    """E also reads, for each state dimension it reads, the squared difference of the future state and the
+    conditioning state, both standardised (the paper's E reads the two side by side only). The log-odds of an
+    occupancy that stays near its start state fall with such distances, which a ReLU network can only piece
+    together from the two states; given them, it need not."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
@@ -315,7 +320,8 @@ class Idle(nn.Module):
         """The state dimensions E and G read (``state_dims``)."""
         condition_dim = self.read_dim + (act_dim if config.condition == "state_action" else 0)
         self.future_dim = self.read_dim + (act_dim if config.future == "state_action" else 0)
-        self.evaluator = mlp(condition_dim + self.future_dim, 1, config.hidden, config.layers)
+        distances = self.read_dim if config.evaluator_distances else 0
+        self.evaluator = mlp(condition_dim + self.future_dim + distances, 1, config.hidden, config.layers)
         self.evaluator_target = copy.deepcopy(self.evaluator).requires_grad_(False) if config.target_tau < 1 else None
         outputs = config.mixture * 2 * self.future_dim + (config.mixture if config.mixture > 1 else 0)
         self.generator_net = mlp(self.read_dim, outputs, config.hidden, config.layers)
@@ -378,7 +384,11 @@ class Idle(nn.Module):
     ) -> torch.Tensor:
         """``log(E / (1 - E))`` for a standardised pair given a raw state (and raw action), shape ``(batch,)``;
         ``target``: from E's target copy, when there is one."""
-        return self._evaluator(target)(self._clipped(torch.cat([self._condition(s, a), pair], -1))).squeeze(-1).float()
+        condition, pair = self._clipped(self._condition(s, a)), self._clipped(pair)
+        inputs = [condition, pair]
+        if self.config.evaluator_distances:
+            inputs.append((pair[:, : self.read_dim] - condition[:, : self.read_dim]).pow(2))
+        return self._evaluator(target)(torch.cat(inputs, -1)).squeeze(-1).float()
 
     def _evaluator(self, target: bool) -> nn.Module:
         """E, or with ``target`` its target copy when there is one."""
@@ -540,12 +550,20 @@ class Idle(nn.Module):
     ) -> torch.Tensor:
         """``(len(s), len(pairs))``: E's logit of every standardised pair given each raw state (and action). E's
         first layer is applied to the conditions and to the pairs apart and summed, so that the ``len(s) x
-        len(pairs)`` rows meet only the hidden layers."""
+        len(pairs)`` rows meet only the hidden layers; under ``evaluator_distances`` the squared differences'
+        weights ``W`` enter as ``sum_i W_i (p_i - c_i)^2 = W p^2 + W c^2 - 2 sum_i W_i c_i p_i``."""
         net = self._evaluator(target)
         first, rest = net[0], net[1:]
-        condition = self._clipped(self._condition(s, a))
-        weight_condition, weight_pair = first.weight.split([condition.shape[1], pairs.shape[1]], 1)
-        hidden = (condition @ weight_condition.T + first.bias)[:, None] + (self._clipped(pairs) @ weight_pair.T)[None]
+        condition, pairs = self._clipped(self._condition(s, a)), self._clipped(pairs)
+        distances = self.read_dim if self.config.evaluator_distances else 0
+        weight_condition, weight_pair, weight_distance = first.weight.split(
+            [condition.shape[1], pairs.shape[1], distances], 1
+        )
+        hidden = (condition @ weight_condition.T + first.bias)[:, None] + (pairs @ weight_pair.T)[None]
+        if distances:
+            c, p = condition[:, :distances], pairs[:, :distances]
+            hidden = hidden + (c.pow(2) @ weight_distance.T)[:, None] + (p.pow(2) @ weight_distance.T)[None]
+            hidden = hidden - 2 * torch.einsum("pi,ski->spk", p, c[:, None, :] * weight_distance[None])
         return rest(hidden).squeeze(-1).float()
 
     @torch.no_grad()

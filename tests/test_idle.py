@@ -205,10 +205,15 @@ def test_a_target_copy_of_e_and_a_mixture_generator_keep_the_closed_form():
     assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 1.5))
 
 
-def test_resampling_the_data_by_e_odds_generates_the_occupancy():
-    """``sample_by=resampling``: pairs of ``D`` drawn by E's odds follow the closed-form occupancy (G unused)."""
+@pytest.mark.parametrize("distances", [False, True])
+def test_resampling_the_data_by_e_odds_generates_the_occupancy(distances):
+    """``sample_by=resampling``: pairs of ``D`` drawn by E's odds follow the closed-form occupancy (G unused), with
+    E reading the squared distance of the future state from the start state too (``evaluator_distances``)."""
     g = 0.5
-    idle, generator = trained_idle(g, "weighted_mle", sample_by="resampling", resample_pool=POOL)
+    idle, generator = trained_idle(
+        g, "weighted_mle", sample_by="resampling", resample_pool=POOL, evaluator_distances=distances
+    )
+    assert ratio_correlation(idle, g, np.random.default_rng(1)) > 0.8
     assert_generates_the_occupancy(idle, generator, g, starts=(-1.5, 0.0, 1.5))
     pool = torch.cat([idle.data[0][:POOL], idle.data[1][:POOL]], -1)
     s_plus, _ = idle.resampled(torch.full((3000, 1), 1.5), pool, generator=generator)
@@ -542,11 +547,12 @@ def test_expert_draws_without_an_expert_share_or_a_pairs_share_under_all_is_refu
 
 
 @pytest.mark.parametrize("condition", ["state", "state_action"])
-def test_logits_over_every_pair_equal_e_on_the_concatenated_rows(condition):
+@pytest.mark.parametrize("distances", [False, True])
+def test_logits_over_every_pair_equal_e_on_the_concatenated_rows(condition, distances):
     """``_logits_over`` applies E's first layer to conditions and pairs apart; it must give E's logits of the
-    concatenated rows, with clamped inputs too."""
+    concatenated rows, with clamped inputs and with the squared distances too."""
     data = linear_gaussian_data(1000, np.random.default_rng(0))
-    config = IdleConfig(condition=condition, input_clip=1.0, target_tau=0.5)
+    config = IdleConfig(condition=condition, input_clip=1.0, target_tau=0.5, evaluator_distances=distances)
     idle = make_idle(data, 0.5, config, torch.Generator().manual_seed(0))
     s, a, pairs = 3 * torch.randn(7, 1), torch.randn(7, 1), 3 * torch.randn(5, 2)
     with torch.no_grad():
