@@ -24,6 +24,10 @@ overall mean.
 each real future replaced by its nearest pair in a uniform pool of 1024 to 100k pairs, over the data marginal, on
 the features of the first ``STATE_DIMS`` state dimensions (default all) and the action.
 
+``mc UPDATES [FIELD=VALUE ...]``: E trained by plain classification on the behaviour's own g 0.9 futures in ``D``
+(Monte Carlo, no bootstrapping), its resampling measured against the same futures: separates E's network from
+C-learning's bootstrapping.
+
 ``floor POLICY [G1] [SEED]``: how close a sampler of ``D``'s pairs can come to the g 0.99 truth, with no error of
 E's at all (the start states, truth and data marginal of the experiment's ``--seed SEED``, default 0, so every
 figure is over the CSV's ``marginal_mmd``). It prints the share of the
@@ -62,11 +66,11 @@ from baselines.experiments.idle_mmd import (
     sample_action,
     shared_inputs,
 )
-from baselines.idle import IdleConfig, idle_batch
+from baselines.idle import IdleConfig, idle_batch, make_idle
 from baselines.termination import termination_fn
 from offirl_bench.config import parse_overrides
 from offirl_bench.data import load_offline_data
-from offirl_bench.nn import load_actor
+from offirl_bench.nn import descend, load_actor
 from offirl_bench.tasks import dataset_env, get_task
 
 SETTING = {
@@ -278,6 +282,69 @@ def nearest_probe(policy_name: str, state_dims: int, seed: int) -> None:
         print(f"{policy_name} g {discount}, marginal {truth.marginal_mmd:.4f}; nearest in pools of {cells}", flush=True)
 
 
+def mc_probe(updates: int, fields: list[str]) -> None:
+    """E trained by plain classification on the behaviour's own futures in ``D`` (Monte Carlo, no bootstrapping:
+    a pair ``k ~ Geometric(1 - g)`` rows on in the same episode, the episode's last row past its end, against a
+    random pair of ``D``), then every 1000 updates its resampling from the start rows (each with its own action),
+    over the data marginal, against the same kind of futures: can E's network learn the occupancy on these
+    features at all, with no bootstrapping?"""
+    task = get_task(os.environ.get("TASK", "hopper-mixed"))
+    data = load_offline_data(task).all()
+    overrides = parse_overrides(IdleConfig, fields)
+    real, scale, start_index, pool = shared_inputs(data, 200, 0, overrides.get("state_dims", 0))
+    config = IdleConfig(**{**SETTING, "batch_size": 1024, **overrides})
+    generator = torch.Generator().manual_seed(0)
+    idle = make_idle(real, 0.9, config, generator, None)
+    measuring = torch.Generator().manual_seed(1)
+    last = episode_last_rows(data)
+    rng = np.random.default_rng(7)
+
+    def futures(rows: np.ndarray) -> np.ndarray:
+        ahead = np.minimum(rows + rng.geometric(1 - 0.9, size=len(rows)), last[rows])
+        return np.concatenate([data.obs[ahead], data.action[ahead]], 1)
+
+    marginal = np.mean(
+        [
+            mmd_squared(
+                in_kernel_units(data_marginal_pairs(data, 200, rng), scale),
+                in_kernel_units(futures(start_index), scale),
+            )
+            for _ in range(10)
+        ]
+    )
+    starts, start_actions = torch.as_tensor(data.obs[start_index]), torch.as_tensor(data.action[start_index])
+    print(f"marginal {marginal:.4f} {config}", flush=True)
+    for step in range(updates + 1):
+        if step % 1000 == 0:
+            truth = in_kernel_units(futures(start_index), scale)
+            resampled = idle.resampled(starts, pool, lambda _: start_actions, measuring)
+            mmd = mmd_squared(in_kernel_units(torch.cat(resampled, -1).numpy(), scale), truth)
+            p = idle.resampling_probabilities(starts, start_actions, pool)
+            ess = (1 / p.pow(2).sum(1)).median().item()
+            print(f"{step} resampled {mmd:.4f} ({mmd / marginal:.2f}x) ess {ess:.0f} of {len(pool)}", flush=True)
+        rows = rng.integers(len(data.obs), size=config.batch_size)
+        positive = torch.as_tensor(futures(rows), dtype=torch.float32)
+        negative = torch.as_tensor(data_marginal_pairs(data, config.batch_size, rng), dtype=torch.float32)
+        s, a = torch.as_tensor(data.obs[rows]), torch.as_tensor(data.action[rows])
+        pairs = torch.cat([positive, negative])
+        logits = idle.logits(
+            torch.cat([s, s]), idle._future(*pairs.split([idle.obs_dim, idle.act_dim], -1)), torch.cat([a, a])
+        )
+        labels = torch.cat([torch.ones(len(rows)), torch.zeros(len(rows))])
+        descend(idle.e_opt, torch.nn.functional.binary_cross_entropy_with_logits(logits, labels))
+
+
+def episode_last_rows(data) -> np.ndarray:
+    """For each row of ``D``, the index of its episode's last row (an episode's rows are consecutive, their
+    timesteps counting up by one)."""
+    n = len(data.obs)
+    starts = np.ones(n, bool)
+    starts[1:] = (data.episode_id[1:] != data.episode_id[:-1]) | (data.timestep[1:] != data.timestep[:-1] + 1)
+    start_rows = np.flatnonzero(starts)
+    ends = np.append(start_rows[1:], n) - 1
+    return ends[np.searchsorted(start_rows, np.arange(n), side="right") - 1]
+
+
 def terminal_pairs(data, actor, seed: int) -> np.ndarray:
     """``D``'s terminal next states, as many as their share of ``D`` among :data:`NEAREST_POOL` rows, each with an
     action of the policy."""
@@ -323,6 +390,8 @@ if __name__ == "__main__":
         dims_probe(name, int(rest[0]), rest[1:])
     elif command == "marginal":
         marginal_probe(name)
+    elif command == "mc":
+        mc_probe(int(name), rest)
     elif command == "nearest":
         nearest_probe(name, int(rest[0]) if rest else 0, int(rest[1]) if len(rest) > 1 else 0)
     elif command == "floor":
