@@ -113,12 +113,18 @@ def combo_learner_step(hidden: int, layers: int, batch: int, samples: int = 10, 
     return learner_step(config)
 
 
-def standard_learner_step(precision: str = "float32", compiled: bool = True):
+def standard_learner_step(precision: str = "float32", compiled: bool = True, samples: int = 10):
     """One update of the learner as the ``standard`` budget sets it (3x64, batch 512, layer-normalised critics, a
     quarter of the real rows from expert rows, critics compiled; the timed updates fall between two rounds of
-    model rollouts). ``compiled=False``: the critics run eagerly."""
+    model rollouts). ``compiled=False``: the critics run eagerly; ``samples``: the conservative term's actions per
+    model state (``cql_samples``)."""
     config = LearnerConfig(
-        lr=3e-4, critic_layer_norm=True, expert_fraction=0.25, compile_critics=compiled, precision=precision
+        lr=3e-4,
+        critic_layer_norm=True,
+        expert_fraction=0.25,
+        compile_critics=compiled,
+        precision=precision,
+        cql_samples=samples,
     )
     return learner_step(config, expert_rows=ROWS // 20)
 
@@ -152,6 +158,7 @@ CASES = {  # name: (the step's maker, the precision of its matrix products)
     "combo learner, paper sizes (3x64, batch 512, 10 actions)": (lambda: combo_learner_step(64, 3, 512), "float32"),
     "combo learner, standard budget (layer norm, expert rows, compiled critics)": (standard_learner_step, "float32"),
     "combo learner, standard budget, eager critics": (lambda: standard_learner_step(compiled=False), "float32"),
+    "combo learner, standard budget, 5 actions per model state": (lambda: standard_learner_step(samples=5), "float32"),
     "combo learner, standard budget, bfloat16, eager critics": (
         lambda: standard_learner_step("bfloat16", compiled=False),
         "bfloat16",
