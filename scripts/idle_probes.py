@@ -285,51 +285,47 @@ def nearest_probe(policy_name: str, state_dims: int, seed: int) -> None:
 def mc_probe(updates: int, fields: list[str]) -> None:
     """E trained by plain classification on the behaviour's own futures in ``D`` (Monte Carlo, no bootstrapping:
     a pair ``k ~ Geometric(1 - g)`` rows on in the same episode, the episode's last row past its end, against a
-    random pair of ``D``), then every 1000 updates its resampling from the start rows (each with its own action),
-    over the data marginal, against the same kind of futures: can E's network learn the occupancy on these
-    features at all, with no bootstrapping?"""
+    random pair of ``D``), then every 1000 updates, for each of 20 start rows (with their own actions), the MMD of
+    100 pairs resampled by E's odds to 100 of that row's futures along its episode, over 100 marginal pairs': can
+    E's network learn a conditional occupancy on these features at all, with no bootstrapping? (Per start row,
+    since the futures of many random rows of ``D`` pooled together are ``D``'s marginal itself.)"""
     task = get_task(os.environ.get("TASK", "hopper-mixed"))
     data = load_offline_data(task).all()
     overrides = parse_overrides(IdleConfig, fields)
-    real, scale, start_index, pool = shared_inputs(data, 200, 0, overrides.get("state_dims", 0))
+    real, scale, start_index, pool = shared_inputs(data, 20, 0, overrides.get("state_dims", 0))
     config = IdleConfig(**{**SETTING, "batch_size": 1024, **overrides})
-    generator = torch.Generator().manual_seed(0)
+    generator, measuring = torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)
     idle = make_idle(real, 0.9, config, generator, None)
-    measuring = torch.Generator().manual_seed(1)
-    last = episode_last_rows(data)
-    rng = np.random.default_rng(7)
+    last, rng = episode_last_rows(data), np.random.default_rng(7)
 
     def futures(rows: np.ndarray) -> np.ndarray:
         ahead = np.minimum(rows + rng.geometric(1 - 0.9, size=len(rows)), last[rows])
         return np.concatenate([data.obs[ahead], data.action[ahead]], 1)
 
-    marginal = np.mean(
-        [
-            mmd_squared(
-                in_kernel_units(data_marginal_pairs(data, 200, rng), scale),
-                in_kernel_units(futures(start_index), scale),
-            )
-            for _ in range(10)
-        ]
-    )
-    starts, start_actions = torch.as_tensor(data.obs[start_index]), torch.as_tensor(data.action[start_index])
+    def per_start_mmd(sampler) -> float:
+        return np.mean(
+            [
+                mmd_squared(in_kernel_units(sampler(row), scale), in_kernel_units(futures(np.full(100, row)), scale))
+                for row in start_index
+            ]
+        )
+
+    def resampled(row: int) -> np.ndarray:
+        s, a = torch.as_tensor(data.obs[[row] * 100]), torch.as_tensor(data.action[[row] * 100])
+        return torch.cat(idle.resampled(s, pool, lambda _: a, measuring), -1).numpy()
+
+    marginal = per_start_mmd(lambda _: data_marginal_pairs(data, 100, rng))
     print(f"marginal {marginal:.4f} {config}", flush=True)
     for step in range(updates + 1):
         if step % 1000 == 0:
-            truth = in_kernel_units(futures(start_index), scale)
-            resampled = idle.resampled(starts, pool, lambda _: start_actions, measuring)
-            mmd = mmd_squared(in_kernel_units(torch.cat(resampled, -1).numpy(), scale), truth)
-            p = idle.resampling_probabilities(starts, start_actions, pool)
-            ess = (1 / p.pow(2).sum(1)).median().item()
-            print(f"{step} resampled {mmd:.4f} ({mmd / marginal:.2f}x) ess {ess:.0f} of {len(pool)}", flush=True)
+            mmd = per_start_mmd(resampled)
+            print(f"{step} resampled {mmd:.4f} ({mmd / marginal:.2f}x the marginal)", flush=True)
         rows = rng.integers(len(data.obs), size=config.batch_size)
-        positive = torch.as_tensor(futures(rows), dtype=torch.float32)
-        negative = torch.as_tensor(data_marginal_pairs(data, config.batch_size, rng), dtype=torch.float32)
-        s, a = torch.as_tensor(data.obs[rows]), torch.as_tensor(data.action[rows])
-        pairs = torch.cat([positive, negative])
-        logits = idle.logits(
-            torch.cat([s, s]), idle._future(*pairs.split([idle.obs_dim, idle.act_dim], -1)), torch.cat([a, a])
+        pairs = torch.as_tensor(
+            np.concatenate([futures(rows), data_marginal_pairs(data, len(rows), rng)]), dtype=torch.float32
         )
+        s, a = torch.as_tensor(data.obs[rows]).repeat(2, 1), torch.as_tensor(data.action[rows]).repeat(2, 1)
+        logits = idle.logits(s, idle._future(*pairs.split([idle.obs_dim, idle.act_dim], -1)), a)
         labels = torch.cat([torch.ones(len(rows)), torch.zeros(len(rows))])
         descend(idle.e_opt, torch.nn.functional.binary_cross_entropy_with_logits(logits, labels))
 
