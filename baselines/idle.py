@@ -219,7 +219,10 @@ class IdleConfig:
     """E also reads, for each state dimension it reads, the squared difference of the future state and the
     conditioning state, both standardised (the paper's E reads the two side by side only). The log-odds of an
     occupancy that stays near its start state fall with such distances, which a ReLU network can only piece
-    together from the two states; given them, it need not."""
+    together from the two states; given them, it need not. Measured on ant-mixed's positions and velocities (the
+    two shares, ``scripts/idle_probes.py odds step-0170000``, g 0.9; ``leaderboard/idle-mmd/README.md``, session
+    46): E's resampled MMD² over updates 6000-12000 is 1.41x that without it (0.0250 against 0.0178), so it is
+    off by default."""
     precision: Literal["float32", "bfloat16"] = "float32"
     """``bfloat16`` runs E's and G's layers under bfloat16 autocast (float32 weights, optimiser state, losses)."""
 
