@@ -288,7 +288,9 @@ def mc_probe(updates: int, fields: list[str]) -> None:
     random pair of ``D``), then every 1000 updates, for each of 20 start rows (with their own actions), the MMD of
     100 pairs resampled by E's odds to 100 of that row's futures along its episode, over 100 marginal pairs': can
     E's network learn a conditional occupancy on these features at all, with no bootstrapping? (Per start row,
-    since the futures of many random rows of ``D`` pooled together are ``D``'s marginal itself.)"""
+    since the futures of many random rows of ``D`` pooled together are ``D``'s marginal itself.) It prints first
+    the same for each future replaced by its nearest pair in the resampling's pool: how near the pool lets it
+    come."""
     task = get_task(os.environ.get("TASK", "hopper-mixed"))
     data = load_offline_data(task).all()
     overrides = parse_overrides(IdleConfig, fields)
@@ -315,7 +317,14 @@ def mc_probe(updates: int, fields: list[str]) -> None:
         return torch.cat(idle.resampled(s, pool, lambda _: a, measuring), -1).numpy()
 
     marginal = per_start_mmd(lambda _: data_marginal_pairs(data, 100, rng))
-    print(f"marginal {marginal:.4f} {config}", flush=True)
+    pool_units = in_kernel_units(pool.numpy(), scale)
+    nearest = np.mean(
+        [
+            mmd_squared(nearest_pairs(pool_units, truth), truth)
+            for truth in (in_kernel_units(futures(np.full(100, row)), scale) for row in start_index)
+        ]
+    )
+    print(f"marginal {marginal:.4f}, nearest in the pool {nearest / marginal:.2f}x {config}", flush=True)
     for step in range(updates + 1):
         if step % 1000 == 0:
             mmd = per_start_mmd(resampled)
