@@ -288,7 +288,8 @@ def mc_probe(updates: int, fields: list[str]) -> None:
     random pair of ``D``), then every 1000 updates, for each of 20 start rows (with their own actions), the MMD of
     100 pairs resampled by E's odds to 100 of that row's futures along its episode, over 100 marginal pairs': can
     E's network learn a conditional occupancy on these features at all, with no bootstrapping? (Per start row,
-    since the futures of many random rows of ``D`` pooled together are ``D``'s marginal itself.) It prints first
+    since the futures of many random rows of ``D`` pooled together are ``D``'s marginal itself.) The pool is the
+    experiment's 4096 pairs, or ``resample_pool`` uniform pairs of ``D`` where that is set. It prints first
     the same for each future replaced by its nearest pair in the resampling's pool: how near the pool lets it
     come."""
     task = get_task(os.environ.get("TASK", "hopper-mixed"))
@@ -299,6 +300,10 @@ def mc_probe(updates: int, fields: list[str]) -> None:
     generator, measuring = torch.Generator().manual_seed(0), torch.Generator().manual_seed(1)
     idle = make_idle(real, 0.9, config, generator, None)
     last, rng = episode_last_rows(data), np.random.default_rng(7)
+    if config.resample_pool != len(pool):
+        pool = torch.as_tensor(
+            data_marginal_pairs(data, config.resample_pool, np.random.default_rng(8)), dtype=torch.float32
+        )
 
     def futures(rows: np.ndarray) -> np.ndarray:
         ahead = np.minimum(rows + rng.geometric(1 - 0.9, size=len(rows)), last[rows])
