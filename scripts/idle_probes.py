@@ -339,7 +339,7 @@ def mc_probe(updates: int, fields: list[str]) -> None:
             np.concatenate([futures(rows), data_marginal_pairs(data, len(rows), rng)]), dtype=torch.float32
         )
         s, a = torch.as_tensor(data.obs[rows]).repeat(2, 1), torch.as_tensor(data.action[rows]).repeat(2, 1)
-        logits = idle.logits(s, idle._future(*pairs.split([idle.obs_dim, idle.act_dim], -1)), a)
+        logits = idle.log_ratio(s, *pairs.split([idle.obs_dim, idle.act_dim], -1), a)
         labels = torch.cat([torch.ones(len(rows)), torch.zeros(len(rows))])
         descend(idle.e_opt, torch.nn.functional.binary_cross_entropy_with_logits(logits, labels))
 
