@@ -82,15 +82,25 @@ SETTING = {
 }
 
 
+def probe_task():
+    """The mixed task the probes run on: ``TASK`` from the environment, hopper-mixed by default."""
+    return get_task(os.environ.get("TASK", "hopper-mixed"))
+
+
+def probe_actor(task, policy_name: str):
+    """The committed Idle snapshot ``policy_name`` of ``task``'s environment."""
+    policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
+    return load_actor(policy["path"])[0]
+
+
 def setup(policy_name: str, overrides: dict):
     """The experiment's data, start states, pool and g 0.9 truth for one policy of ``TASK``'s environment (the
     kernel on the state dimensions Idle reads, as in the experiment), and an untrained IdleRun."""
-    task = get_task(os.environ.get("TASK", "hopper-mixed"))
+    task = probe_task()
     offline = load_offline_data(task)
     data = offline.all()
     real, scale, start_index, pool = shared_inputs(data, 200, 0, overrides.get("state_dims", 0))
-    policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
-    actor, _ = load_actor(policy["path"])
+    actor = probe_actor(task, policy_name)
     truth = measure_truth(task, data, actor, start_index, 0.9, scale, 0)
     config = IdleConfig(**{**SETTING, **overrides})
     starts = torch.as_tensor(data.obs[start_index])
@@ -228,11 +238,10 @@ def floor_probe(policy_name: str, g1: float, seed: int) -> None:
     """The g 0.99 truth's terminal share, and over the data marginal its nearest pairs of ``D`` (with and without
     ``D``'s terminal states) and the compositions of a perfect ``g1`` step: exact, snapped and stopped, snapped,
     snapped with the terminal states and stopped at them."""
-    task = get_task(os.environ.get("TASK", "hopper-mixed"))
+    task = probe_task()
     data = load_offline_data(task).all()
     _, scale, start_index, _ = shared_inputs(data, 200, seed)
-    policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
-    actor, _ = load_actor(policy["path"])
+    actor = probe_actor(task, policy_name)
     truth = measure_truth(task, data, actor, start_index, 0.99, scale, seed)
     marginal = truth.marginal_mmd
     candidates = nearest_candidates(data, scale, seed)
@@ -261,11 +270,10 @@ def nearest_probe(policy_name: str, state_dims: int, seed: int) -> None:
     """At g 0.9 and 0.99, over the data marginal: each real future replaced by its nearest pair among uniform pools
     of ``D`` of 1024 to 100k pairs (one pool shared by all start states, as a resampling's is; three pools each),
     on the kernel's features of ``state_dims`` (0: all)."""
-    task = get_task(os.environ.get("TASK", "hopper-mixed"))
+    task = probe_task()
     data = load_offline_data(task).all()
     _, scale, start_index, _ = shared_inputs(data, 200, seed, state_dims)
-    policy = next(p for p in idle_policies(dataset_env(task.expert_dataset)) if p["name"] == policy_name)
-    actor, _ = load_actor(policy["path"])
+    actor = probe_actor(task, policy_name)
     for discount in (0.9, 0.99):
         truth = measure_truth(task, data, actor, start_index, discount, scale, seed)
         ratios = {
@@ -292,7 +300,7 @@ def mc_probe(updates: int, fields: list[str]) -> None:
     experiment's 4096 pairs, or ``resample_pool`` uniform pairs of ``D`` where that is set. It prints first
     the same for each future replaced by its nearest pair in the resampling's pool: how near the pool lets it
     come."""
-    task = get_task(os.environ.get("TASK", "hopper-mixed"))
+    task = probe_task()
     data = load_offline_data(task).all()
     overrides = parse_overrides(IdleConfig, fields)
     real, scale, start_index, pool = shared_inputs(data, 20, 0, overrides.get("state_dims", 0))
