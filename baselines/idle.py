@@ -256,6 +256,11 @@ class IdleConfig:
 PairSampler = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 RESAMPLING_ROWS = 1 << 20
 """Most (state, pool pair) rows one evaluator call of :meth:`Idle.resample` takes; more states go in chunks."""
+HIDDEN_PASS_PAIRS = 1 << 12
+"""Most (state, pair) rows that meet E's hidden layers at a time in a resampling (:attr:`Idle.hidden_pass_pairs`;
+at least one state's whole pool): one state of a pool of 4096 keeps each hidden layer's output (1 MiB) in cache.
+``offirl-bench bench --only "idle resampling"`` times it against ``RESAMPLING_ROWS`` (the one pass per 256 states
+of a pool of 4096 before session 47); the draws are the same (``tests/test_idle.py``)."""
 
 
 def check_state_dims(state_dims: int, obs_dim: int) -> None:
@@ -345,6 +350,8 @@ class Idle(nn.Module):
         if config.terminal_pairs and terminated is None:
             raise ValueError("an Idle with terminal_pairs needs the environment's termination rule")
         self.data, self.expert_rows = data, expert_rows
+        self.hidden_pass_pairs = HIDDEN_PASS_PAIRS
+        """Most (state, pair) rows that meet E's hidden layers at a time in :meth:`resampling_probabilities`."""
 
     def continuation(self, discount: float) -> float:
         """:func:`compose`'s continue probability for the occupancy of ``discount``, at or above the learnt one."""
@@ -546,15 +553,22 @@ class Idle(nn.Module):
         """``(len(s), len(pool))``: for each raw state (and the policy's action there) the probability
         ``∝ E / (1 - E)`` of each raw ``concat(s, a)`` row of ``pool``, all in one pass of E."""
         s_plus, a_plus = pool.split([self.obs_dim, self.act_dim], -1)
-        return torch.softmax(self._logits_over(s, a, self._future(s_plus, a_plus)), 1)
+        logits = self._logits_over(s, a, self._future(s_plus, a_plus), pairs_per_pass=self.hidden_pass_pairs)
+        return torch.softmax(logits, 1)
 
     def _logits_over(
-        self, s: torch.Tensor, a: torch.Tensor | None, pairs: torch.Tensor, target: bool = False
+        self,
+        s: torch.Tensor,
+        a: torch.Tensor | None,
+        pairs: torch.Tensor,
+        target: bool = False,
+        pairs_per_pass: int = 0,
     ) -> torch.Tensor:
         """``(len(s), len(pairs))``: E's logit of every standardised pair given each raw state (and action). E's
         first layer is applied to the conditions and to the pairs apart and summed, so that the ``len(s) x
-        len(pairs)`` rows meet only the hidden layers; under ``evaluator_distances`` the squared differences'
-        weights ``W`` enter as ``sum_i W_i (p_i - c_i)^2 = W p^2 + W c^2 - 2 sum_i W_i c_i p_i``."""
+        len(pairs)`` rows meet only the hidden layers, at most ``pairs_per_pass`` of them at a time (0: all); under
+        ``evaluator_distances`` the squared differences' weights ``W`` enter as ``sum_i W_i (p_i - c_i)^2 = W p^2
+        + W c^2 - 2 sum_i W_i c_i p_i``."""
         net = self._evaluator(target)
         first, rest = net[0], net[1:]
         condition, pairs = self._clipped(self._condition(s, a)), self._clipped(pairs)
@@ -562,12 +576,21 @@ class Idle(nn.Module):
         weight_condition, weight_pair, weight_distance = first.weight.split(
             [condition.shape[1], pairs.shape[1], distances], 1
         )
-        hidden = (condition @ weight_condition.T + first.bias)[:, None] + (pairs @ weight_pair.T)[None]
+        from_conditions, from_pairs = condition @ weight_condition.T + first.bias, pairs @ weight_pair.T
         if distances:
             c, p = condition[:, :distances], pairs[:, :distances]
-            hidden = hidden + (c.pow(2) @ weight_distance.T)[:, None] + (p.pow(2) @ weight_distance.T)[None]
-            hidden = hidden - 2 * torch.einsum("pi,ski->spk", p, c[:, None, :] * weight_distance[None])
-        return rest(hidden).squeeze(-1).float()
+            from_conditions = from_conditions + c.pow(2) @ weight_distance.T
+            from_pairs = from_pairs + p.pow(2) @ weight_distance.T
+
+        def first_layer(rows: slice) -> torch.Tensor:
+            hidden = from_conditions[rows, None] + from_pairs[None]
+            if distances:
+                hidden = hidden - 2 * torch.einsum("pi,ski->spk", p, c[rows, None, :] * weight_distance[None])
+            return hidden
+
+        step = max(1, pairs_per_pass // len(pairs)) if pairs_per_pass else len(s)
+        chunks = [rest(first_layer(slice(i, i + step))) for i in range(0, len(s), step)]
+        return torch.cat(chunks).squeeze(-1).float()
 
     @torch.no_grad()
     def with_terminal_actions(

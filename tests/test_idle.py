@@ -220,6 +220,11 @@ def test_resampling_the_data_by_e_odds_generates_the_occupancy(distances):
     assert s_plus.mean().item() == pytest.approx(
         true_occupancy_samples(1.5, 3000, np.random.default_rng(3), g).mean(), abs=0.15
     )
+    starts, chunked = torch.linspace(-2.0, 2.0, 50)[:, None], []
+    for pairs_per_pass in (1, 7 * POOL, 1 << 20):  # a state per pass, 7 states, all at once: the same draws
+        idle.hidden_pass_pairs = pairs_per_pass
+        chunked.append(idle.resample(starts, None, pool, torch.Generator().manual_seed(4))[0])
+    assert all(torch.equal(draws, chunked[0]) for draws in chunked)
 
 
 def test_draws_with_an_expert_share_take_it_from_the_first_rows_and_none_set_is_uniform():
@@ -550,7 +555,8 @@ def test_expert_draws_without_an_expert_share_or_a_pairs_share_under_all_is_refu
 @pytest.mark.parametrize("distances", [False, True])
 def test_logits_over_every_pair_equal_e_on_the_concatenated_rows(condition, distances):
     """``_logits_over`` applies E's first layer to conditions and pairs apart; it must give E's logits of the
-    concatenated rows, with clamped inputs and with the squared distances too."""
+    concatenated rows, with clamped inputs and with the squared distances too, in one pass or a few states at a
+    time."""
     data = linear_gaussian_data(1000, np.random.default_rng(0))
     config = IdleConfig(condition=condition, input_clip=1.0, target_tau=0.5, evaluator_distances=distances)
     idle = make_idle(data, 0.5, config, torch.Generator().manual_seed(0))
@@ -558,4 +564,6 @@ def test_logits_over_every_pair_equal_e_on_the_concatenated_rows(condition, dist
     with torch.no_grad():
         split = idle._logits_over(s, a, pairs)
         rows = idle.logits(s.repeat_interleave(5, 0), pairs.repeat(7, 1), a.repeat_interleave(5, 0)).view(7, 5)
+        in_passes = idle._logits_over(s, a, pairs, pairs_per_pass=12)  # two states per pass, the last alone
     torch.testing.assert_close(split, rows)
+    torch.testing.assert_close(in_passes, split)

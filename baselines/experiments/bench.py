@@ -1,5 +1,5 @@
-"""``offirl-bench bench``: update rates of the COMBO learner and of dynamics training, beside the limit
-that the machine's measured matrix-multiply throughput sets.
+"""``offirl-bench bench``: update rates of the COMBO learner and of dynamics training, and the rate of Idle's
+E-resampling, beside the limit that the machine's measured matrix-multiply throughput sets.
 
 Registered through the ``offirl_bench.commands`` entry-point group, so the
 suite's command line runs it without importing the baselines itself.
@@ -18,6 +18,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from baselines.combo import ComboLearner, LearnerConfig
 from baselines.dynamics import DynamicsConfig, DynamicsEnsemble
+from baselines.idle import HIDDEN_PASS_PAIRS, RESAMPLING_ROWS, IdleConfig, make_idle
 from offirl_bench.data import Transitions
 from offirl_bench.errors import UserError
 from offirl_bench.nn import descend, fused_adam
@@ -154,6 +155,20 @@ def dynamics_step(hidden: int, members: int = 7, layers: int = 4, batch: int = 2
     return step
 
 
+def idle_resampling_step(pairs_per_pass: int, states: int = 200, pool_size: int = 4096):
+    """One E-resampling of ``states`` Ant-shaped states (105 dimensions, 8 actions) over a pool of ``pool_size``
+    pairs, by an untrained Idle set as issue 13's Ant runs set it (conditioned on the state and the action, reading
+    27 state dimensions), at most ``pairs_per_pass`` (state, pair) rows meeting E's hidden layers at a time."""
+    rng = np.random.default_rng(0)
+    obs = torch.as_tensor(rng.normal(size=(ROWS, 105)), dtype=torch.float32)
+    action = torch.as_tensor(rng.uniform(-1, 1, (ROWS, 8)), dtype=torch.float32)
+    config = IdleConfig(condition="state_action", sample_by="resampling", state_dims=27)
+    generator = torch.Generator().manual_seed(0)
+    idle = make_idle({"obs": obs, "action": action}, 0.9, config, generator)
+    idle.hidden_pass_pairs, pool = pairs_per_pass, idle.data_pool(pool_size, generator)
+    return lambda: idle.resample(obs[:states], action[:states], pool, generator)
+
+
 CASES = {  # name: (the step's maker, the precision of its matrix products)
     "combo learner, paper sizes (3x64, batch 512, 10 actions)": (lambda: combo_learner_step(64, 3, 512), "float32"),
     "combo learner, standard budget (layer norm, expert rows, compiled critics)": (standard_learner_step, "float32"),
@@ -170,6 +185,14 @@ CASES = {  # name: (the step's maker, the precision of its matrix products)
     "dynamics, 7 x 4x256, batch 256 per member": (lambda: dynamics_step(256), "float32"),
     "dynamics, 7 x 4x200, bfloat16 hidden layers": (lambda: dynamics_step(200, precision="bfloat16"), "bfloat16"),
     "dynamics, 7 x 4x256, bfloat16 hidden layers": (lambda: dynamics_step(256, precision="bfloat16"), "bfloat16"),
+    "idle resampling, 200 states, pool 4096, one state per pass": (
+        lambda: idle_resampling_step(HIDDEN_PASS_PAIRS),
+        "float32",
+    ),
+    "idle resampling, 200 states, pool 4096, 256 states per pass": (
+        lambda: idle_resampling_step(RESAMPLING_ROWS),
+        "float32",
+    ),
 }
 
 
