@@ -551,7 +551,8 @@ class Idle(nn.Module):
     @torch.no_grad()
     def resampling_probabilities(self, s: torch.Tensor, a: torch.Tensor | None, pool: torch.Tensor) -> torch.Tensor:
         """``(len(s), len(pool))``: for each raw state (and the policy's action there) the probability
-        ``∝ E / (1 - E)`` of each raw ``concat(s, a)`` row of ``pool``, all in one pass of E."""
+        ``∝ E / (1 - E)`` of each raw ``concat(s, a)`` row of ``pool``, E's hidden layers taking at most
+        :attr:`hidden_pass_pairs` (state, pair) rows at a time."""
         s_plus, a_plus = pool.split([self.obs_dim, self.act_dim], -1)
         logits = self._logits_over(s, a, self._future(s_plus, a_plus), pairs_per_pass=self.hidden_pass_pairs)
         return torch.softmax(logits, 1)
@@ -588,9 +589,9 @@ class Idle(nn.Module):
                 hidden = hidden - 2 * torch.einsum("pi,ski->spk", p, c[rows, None, :] * weight_distance[None])
             return hidden
 
-        step = max(1, pairs_per_pass // len(pairs)) if pairs_per_pass else len(s)
-        chunks = [rest(first_layer(slice(i, i + step))) for i in range(0, len(s), step)]
-        return torch.cat(chunks).squeeze(-1).float()
+        step = max(1, pairs_per_pass // len(pairs) if pairs_per_pass else len(s))
+        starts = range(0, len(s), step) or [0]  # no states still give their (0, len(pairs)) logits
+        return torch.cat([rest(first_layer(slice(i, i + step))) for i in starts]).squeeze(-1).float()
 
     @torch.no_grad()
     def with_terminal_actions(

@@ -567,3 +567,4 @@ def test_logits_over_every_pair_equal_e_on_the_concatenated_rows(condition, dist
         in_passes = idle._logits_over(s, a, pairs, pairs_per_pass=12)  # two states per pass, the last alone
     torch.testing.assert_close(split, rows)
     torch.testing.assert_close(in_passes, split)
+    assert idle._logits_over(s[:0], a[:0], pairs, pairs_per_pass=12).shape == (0, 5)
