@@ -175,6 +175,35 @@ def package_versions() -> dict:
     return versions
 
 
+CPU_FEATURES = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+"""The vector units that set a CPU's speed on the suite's small matrix products (float32 and bfloat16)."""
+
+
+def machine_facts(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
+    """What a run's wall time was measured on: the CPU's model, its logical CPUs, which of :data:`CPU_FEATURES` it
+    has, and torch's threads when this is called (``--threads auto`` may change them later). The shared machines
+    this suite is timed on change CPU from day to day, and a day's speed moves a run's wall time by up to 1.5x."""
+    import torch
+
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        text = ""
+    for line in text.split("\n\n")[0].splitlines():  # the first processor's block
+        key, _, value = (part.strip() for part in line.partition(":"))
+        if key == "model name" and value:
+            model = value
+        elif key == "flags":
+            flags = set(value.split())
+    return {
+        "cpu": model,
+        "logical_cpus": os.cpu_count(),
+        "cpu_features": [f for f in CPU_FEATURES if f in flags],
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
 def git_diff_sha256() -> str | None:
     """SHA-256 of ``git diff HEAD`` of the suite's checkout: which uncommitted code made a run."""
     root = Path(__file__).resolve().parent.parent

@@ -35,6 +35,7 @@ from offirl_bench.results import (
     SCHEMA_VERSION,
     check_publishable,
     finite_or_none,
+    machine_facts,
     package_versions,
     path_safe,
     record_path,
@@ -165,6 +166,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
 
     logger.watch(evaluate_policy, planned.eval_every)
     versions = package_versions()  # the code as it was imported, not as the tree is when training ends
+    machine = machine_facts()
     started = time.perf_counter()
     try:
         agent.fit(data, logger=logger)
@@ -192,6 +194,7 @@ def _train_and_evaluate(request: RunRequest, planned: RunPlan) -> dict:
         "train_s": logger.train_s(),
         "device": str(device),
         "versions": versions,
+        "machine": machine,
     }
     try:
         if callable(getattr(agent, "save", None)):

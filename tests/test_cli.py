@@ -53,6 +53,19 @@ def test_file_agent_gets_a_complete_run_record(tiny_suite, tmp_path, capsys):
     assert len(record["final"]["returns"]) == 10
     assert set(record["datasets"]) == {"offirl/hopper/expert-v0", "offirl/hopper/medium-v0", "offirl/hopper/random-v0"}
     assert (tmp_path / "hopper-mixed" / "linearagent" / "seed-0" / "metrics-train.csv").exists()
+    assert record["machine"]["logical_cpus"] == os.cpu_count() and record["machine"]["torch_threads"] >= 1
+
+
+def test_machine_facts_read_the_first_processor_s_model_and_vector_units(tmp_path):
+    from offirl_bench.results import machine_facts
+
+    cpuinfo = tmp_path / "cpuinfo"
+    first = "processor\t: 0\nmodel name\t: AMD EPYC 9B45\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16 sha_ni\n"
+    cpuinfo.write_text(first + "\nprocessor\t: 1\nmodel name\t: other\nflags\t\t: amx_tile\n")
+    facts = machine_facts(cpuinfo)
+    assert facts["cpu"] == "AMD EPYC 9B45" and facts["cpu_features"] == ["avx2", "avx512f", "avx512_bf16"]
+    missing = machine_facts(tmp_path / "absent")
+    assert missing["cpu_features"] == [] and isinstance(missing["cpu"], str)
 
 
 def test_random_scores_about_0_and_expert_replay_about_100(tiny_suite, tmp_path):

@@ -23,7 +23,7 @@ from offirl_bench.data import Transitions
 from offirl_bench.errors import UserError
 from offirl_bench.nn import descend, fused_adam
 from offirl_bench.options import add_threads_option, set_threads
-from offirl_bench.results import write_file_atomically
+from offirl_bench.results import machine_facts, write_file_atomically
 from offirl_bench.threads import adapt_threads
 
 OBS_DIM, ACT_DIM, ROWS = 11, 3, 20_000
@@ -238,10 +238,12 @@ def _cmd(args) -> None:
     if args.repeats < 1:
         raise UserError(f"--repeats must be at least 1, got {args.repeats}")
     set_threads(args)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads (--threads {args.threads})")
+    machine = machine_facts()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads (--threads {args.threads}), {machine['cpu']}")
     rows = []
     for row in run_benchmarks(repeats=args.repeats, only=args.only):
         row["threads"] = torch.get_num_threads()
+        row["machine"] = machine
         rows.append(row)
         print(
             f"{row['case']:<58} {row['updates_per_s']:8.1f} updates/s   matmul limit "
