@@ -39,11 +39,18 @@ real step terminated, snapped and going on (a resampling of ``D``'s pairs never 
 snapped to its nearest among ``D``'s pairs and terminal states and stopped where that is a terminal state (the
 floor of a resampling whose pools hold ``D``'s terminal states).
 
+``average POLICY UPDATES [FIELD=VALUE ...]``: trains Idle (the session-8 setting plus the fields given) for one
+policy, and every 750 updates measures E's resampled MMD² to the g 0.9 and g 0.99 truths, each over the data
+marginal's, three times from the same training: with E itself, with its target copy (``target_tau``) and with a
+slower Polyak average of E (factor 0.001) that the probe keeps. Would resampling with averaged weights hold the
+dip that the experiment's curves reach after 1500-3000 updates and then lose?
+
 All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment. Run from the
 repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``, or ``TASK=halfcheetah-mixed
 .venv/bin/python scripts/idle_probes.py pool step-0270000 7500 batch_size=1024``.
 """
 
+import copy
 import os
 import sys
 import time
@@ -70,7 +77,7 @@ from baselines.idle import IdleConfig, idle_batch, make_idle
 from baselines.termination import termination_fn
 from offirl_bench.config import parse_overrides
 from offirl_bench.data import load_offline_data
-from offirl_bench.nn import descend, load_actor
+from offirl_bench.nn import descend, load_actor, polyak_update
 from offirl_bench.tasks import dataset_env, get_task
 
 SETTING = {
@@ -93,18 +100,22 @@ def probe_actor(task, policy_name: str):
     return load_actor(policy["path"])[0]
 
 
-def setup(policy_name: str, overrides: dict):
-    """The experiment's data, start states, pool and g 0.9 truth for one policy of ``TASK``'s environment (the
-    kernel on the state dimensions Idle reads, as in the experiment), and an untrained IdleRun."""
+def setup(policy_name: str, overrides: dict, discounts: tuple[float, ...] = (0.9,)):
+    """The experiment's data, start states, pool and the truth of the first of ``discounts`` for one policy of
+    ``TASK``'s environment (the kernel on the state dimensions Idle reads, as in the experiment), and an untrained
+    IdleRun learning that discount; with more discounts, the truths of all of them in ``run.truths``."""
     task = probe_task()
     offline = load_offline_data(task)
     data = offline.all()
     real, scale, start_index, pool = shared_inputs(data, 200, 0, overrides.get("state_dims", 0))
     actor = probe_actor(task, policy_name)
-    truth = measure_truth(task, data, actor, start_index, 0.9, scale, 0)
+    truths = {d: measure_truth(task, data, actor, start_index, d, scale, 0) for d in discounts}
+    truth = truths[discounts[0]]
     config = IdleConfig(**{**SETTING, **overrides})
     starts = torch.as_tensor(data.obs[start_index])
-    run = IdleRun(real, actor, 0.9, config, starts, pool, scale, 0, termination_fn(task.env_id), len(offline.expert))
+    terminated = termination_fn(task.env_id)
+    run = IdleRun(real, actor, discounts[0], config, starts, pool, scale, 0, terminated, len(offline.expert))
+    run.truths = truths
     print(f"marginal {truth.marginal_mmd:.4f} reference {truth.reference_mmd:.4f} {config}", flush=True)
     return data, real, scale, truth, run
 
@@ -392,6 +403,37 @@ def composed_futures(
     return pairs
 
 
+def average_probe(policy_name: str, updates: int, fields: list[str]) -> None:
+    """E's resampled MMD over the data marginal's at g 0.9 and 0.99, from E, its target copy and a slow average."""
+    _, real, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.9, 0.99))
+    idle = run.idle
+    slow = copy.deepcopy(idle.evaluator).requires_grad_(False)
+    evaluators = {"E": idle.evaluator, "target": idle._evaluator(target=True), "slow": slow}
+    policy = partial(run.policy_sample, generator=run.measuring)
+    print("updates", *(f"{name}@{d:g}" for name in evaluators for d in run.truths), flush=True)
+    for step in range(updates + 1):
+        if step % 750 == 0:
+            ratios = [
+                resampled_over_marginal(run, net, truth, d, policy)
+                for net in evaluators.values()
+                for d, truth in run.truths.items()
+            ]
+            print(step, *(f"{r:.3f}" for r in ratios), flush=True)
+        if step < updates:
+            idle.update(idle.batch(real, run.generator), run.policy_sample, run.generator)
+            polyak_update(slow, idle.evaluator, 0.001)
+
+
+def resampled_over_marginal(run, net, truth, discount: float, policy) -> float:
+    """MMD² of the pairs resampled by ``net`` in E's place, to ``truth``, over the data marginal's."""
+    online, run.idle.evaluator = run.idle.evaluator, net
+    try:
+        pairs = run.idle.resampled(run.starts, run.pool, policy, run.measuring, discount)
+    finally:
+        run.idle.evaluator = online
+    return mmd_squared(run.features(pairs), truth.pairs) / truth.marginal_mmd
+
+
 @torch.no_grad()
 def effective_sample_size(run, policy) -> float:
     """The median over the start states of ``1 / sum(p^2)``, ``p`` the resampling's probabilities over the pool."""
@@ -412,6 +454,8 @@ if __name__ == "__main__":
         mc_probe(int(name), rest)
     elif command == "nearest":
         nearest_probe(name, int(rest[0]) if rest else 0, int(rest[1]) if len(rest) > 1 else 0)
+    elif command == "average":
+        average_probe(name, int(rest[0]), rest[1:])
     elif command == "floor":
         floor_probe(name, float(rest[0]) if rest else 0.9, int(rest[1]) if len(rest) > 1 else 0)
     else:
