@@ -41,11 +41,12 @@ floor of a resampling whose pools hold ``D``'s terminal states).
 
 ``average POLICY UPDATES [FIELD=VALUE ...]``: trains Idle (the session-8 setting plus the fields given) for one
 policy, and every 750 updates measures E's resampled MMD² to the g 0.9 and g 0.99 truths, each over the data
-marginal's, three times from the same training: with E itself, with its target copy (``target_tau``) and with a
-slower Polyak average of E (factor 0.001) that the probe keeps. Would resampling with averaged weights hold the
-dip that the experiment's curves reach after 1500-3000 updates and then lose?
+marginal's, four times from the same training: with E itself, with its target copy (``target_tau``) and with two
+slower Polyak averages of E (factors 0.001 and 0.0003) that the probe keeps. Would resampling with averaged
+weights hold the dip that the experiment's curves reach after 1500-3000 updates and then lose?
 
-All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment. Run from the
+All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment, and at the
+idle-mmd experiment's seed 0 (start states, truths, Idle's draws) unless ``SEED`` is. Run from the
 repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``, or ``TASK=halfcheetah-mixed
 .venv/bin/python scripts/idle_probes.py pool step-0270000 7500 batch_size=1024``.
 """
@@ -104,17 +105,17 @@ def setup(policy_name: str, overrides: dict, discounts: tuple[float, ...] = (0.9
     """The experiment's data, start states, pool and the truth of the first of ``discounts`` for one policy of
     ``TASK``'s environment (the kernel on the state dimensions Idle reads, as in the experiment), and an untrained
     IdleRun learning that discount; with more discounts, the truths of all of them in ``run.truths``."""
-    task = probe_task()
+    task, seed = probe_task(), int(os.environ.get("SEED", "0"))
     offline = load_offline_data(task)
     data = offline.all()
-    real, scale, start_index, pool = shared_inputs(data, 200, 0, overrides.get("state_dims", 0))
+    real, scale, start_index, pool = shared_inputs(data, 200, seed, overrides.get("state_dims", 0))
     actor = probe_actor(task, policy_name)
-    truths = {d: measure_truth(task, data, actor, start_index, d, scale, 0) for d in discounts}
+    truths = {d: measure_truth(task, data, actor, start_index, d, scale, seed) for d in discounts}
     truth = truths[discounts[0]]
     config = IdleConfig(**{**SETTING, **overrides})
     starts = torch.as_tensor(data.obs[start_index])
     terminated = termination_fn(task.env_id)
-    run = IdleRun(real, actor, discounts[0], config, starts, pool, scale, 0, terminated, len(offline.expert))
+    run = IdleRun(real, actor, discounts[0], config, starts, pool, scale, seed, terminated, len(offline.expert))
     run.truths = truths
     print(f"marginal {truth.marginal_mmd:.4f} reference {truth.reference_mmd:.4f} {config}", flush=True)
     return data, real, scale, truth, run
@@ -404,11 +405,12 @@ def composed_futures(
 
 
 def average_probe(policy_name: str, updates: int, fields: list[str]) -> None:
-    """E's resampled MMD over the data marginal's at g 0.9 and 0.99, from E, its target copy and a slow average."""
+    """E's resampled MMD over the data marginal's at g 0.9 and 0.99, from E, its target copy and two slow averages."""
     _, real, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.9, 0.99))
     idle = run.idle
-    slow = copy.deepcopy(idle.evaluator).requires_grad_(False)
-    evaluators = {"E": idle.evaluator, "target": idle._evaluator(target=True), "slow": slow}
+    averages = {factor: copy.deepcopy(idle.evaluator).requires_grad_(False) for factor in (0.001, 0.0003)}
+    evaluators = {"E": idle.evaluator, "target": idle._evaluator(target=True)}
+    evaluators |= {f"average{factor:g}": net for factor, net in averages.items()}
     policy = partial(run.policy_sample, generator=run.measuring)
     print("updates", *(f"{name}@{d:g}" for name in evaluators for d in run.truths), flush=True)
     for step in range(updates + 1):
@@ -421,7 +423,8 @@ def average_probe(policy_name: str, updates: int, fields: list[str]) -> None:
             print(step, *(f"{r:.3f}" for r in ratios), flush=True)
         if step < updates:
             idle.update(idle.batch(real, run.generator), run.policy_sample, run.generator)
-            polyak_update(slow, idle.evaluator, 0.001)
+            for factor, net in averages.items():
+                polyak_update(net, idle.evaluator, factor)
 
 
 def resampled_over_marginal(run, net, truth, discount: float, policy) -> float:
