@@ -134,8 +134,13 @@ class LearnerConfig:
     """Rounds of rollouts kept in the model buffer."""
     precision: Precision = "float32"
     """``float32``, or ``bfloat16`` for the learner's actor and critics and the cost network (autocast; float32
-    weights, optimiser state and losses). Not a default: see ``offirl-bench bench``. The ensemble has its own,
-    ``dynamics.precision``, and CAMERON's Idle ``idle.precision``."""
+    weights, optimiser state and losses). The ensemble has its own, ``dynamics.precision``, and CAMERON's Idle
+    ``idle.precision``. Not a default: its speed depends on the CPU (``offirl-bench bench``: 1.62x float32's
+    updates per second on an AMD EPYC with AVX-512 bfloat16 units, a tenth on an AVX2 machine), and at the
+    standard budget it did not keep COMBO's score: with both precisions in bfloat16, hopper-medium seeds 0-2 ended
+    at 28.4 / 91.9 / 36.3 (mean 52.2, last five curve points 52.4) against float32's 101.4 / 87.6 / 101.7 (96.9,
+    69.1), though a run alone on 2 cores took 33.2 minutes against 42.2 (``leaderboard/diagnostics/README.md``,
+    ``bfloat16-standard/``)."""
 
     BOUNDS: ClassVar[dict] = {
         **dict.fromkeys(
