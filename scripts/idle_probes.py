@@ -45,6 +45,14 @@ marginal's, four times from the same training: with E itself, with its target co
 slower Polyak averages of E (factors 0.001 and 0.0003) that the probe keeps. Would resampling with averaged
 weights hold the dip that the experiment's curves reach after 1500-3000 updates and then lose?
 
+``spread POLICY UPDATES [FIELD=VALUE ...]``: trains Idle (the session-8 setting plus the fields given) for one
+policy exactly as the experiment's seed does (one learner serving g 0.99 and 0.9, built for 0.99), and at each of
+the last five measurement points (every 750 updates from ``UPDATES - 3000``) measures the generated and the
+E-resampled pairs' MMD² to each truth four times, each over the data marginal's. Per case it prints the variance
+of one draw within a point (the measurement's: the resampling's and the policy's draws, E and G held) and the
+variance of the point means less the within variance over four (E's and G's own swings between points): do the
+experiment's swings come from the measurement or from the learner?
+
 All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment, and at the
 idle-mmd experiment's seed 0 (start states, truths, Idle's draws) unless ``SEED`` is. Run from the
 repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``, or ``TASK=halfcheetah-mixed
@@ -444,6 +452,36 @@ def effective_sample_size(run, policy) -> float:
     return (1 / p.pow(2).sum(1)).median().item()
 
 
+SPREAD_DRAWS = 4
+
+
+def spread_probe(policy_name: str, updates: int, fields: list[str]) -> None:
+    """Within-point (measurement) against between-point (learner) spread of the last five points' ratios."""
+    _, real, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.99, 0.9))
+    values = {}  # (kind, discount) -> one list of draws per point
+    for step in range(updates + 1):
+        if step >= updates - 3000 and step % 750 == 0:
+            for d, truth in run.truths.items():
+                draws = [run.measure(truth.pairs, d) for _ in range(SPREAD_DRAWS)]
+                for kind in ("mmd", "resampled_mmd"):
+                    ratios = [draw[kind] / truth.marginal_mmd for draw in draws]
+                    values.setdefault((kind, d), []).append(ratios)
+                    print(step, f"g{d:g}", kind, *(f"{r:.3f}" for r in ratios), flush=True)
+        if step < updates:
+            run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
+    for (kind, d), points in sorted(values.items()):
+        within, between, mean = spread_of(np.array(points))
+        print(f"{kind} g{d:g}: mean {mean:.3f} within-point sd {within**0.5:.3f} between-point sd {between**0.5:.3f}")
+
+
+def spread_of(points: np.ndarray) -> tuple[float, float, float]:
+    """For draws ``points[point, draw]``: the pooled variance of one draw within a point, the variance of the
+    point means less its share of that (floored at 0), and the overall mean."""
+    within = points.var(axis=1, ddof=1).mean()
+    between = max(points.mean(axis=1).var(ddof=1) - within / points.shape[1], 0.0)
+    return float(within), float(between), float(points.mean())
+
+
 if __name__ == "__main__":
     torch.set_num_threads(1)
     command, name, *rest = sys.argv[1:]
@@ -459,6 +497,8 @@ if __name__ == "__main__":
         nearest_probe(name, int(rest[0]) if rest else 0, int(rest[1]) if len(rest) > 1 else 0)
     elif command == "average":
         average_probe(name, int(rest[0]), rest[1:])
+    elif command == "spread":
+        spread_probe(name, int(rest[0]), rest[1:])
     elif command == "floor":
         floor_probe(name, float(rest[0]) if rest else 0.9, int(rest[1]) if len(rest) > 1 else 0)
     else:
