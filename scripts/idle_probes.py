@@ -53,6 +53,12 @@ of one draw within a point (the measurement's: the resampling's and the policy's
 variance of the point means less the within variance over four (E's and G's own swings between points): do the
 experiment's swings come from the measurement or from the learner?
 
+``ensemble POLICY UPDATES [FIELD=VALUE ...]``: trains three Idle learners apart for one policy (the experiment's
+seed-0 learner, as ``spread`` does, and two with other training seeds, on the same start states, truths and
+pool), and at each of the last five points measures each one's E-resampled pairs once and the resampling by the
+mean of their three logits twice, each over the data marginal's MMD²: is the level where E settles limited by
+the part of its error that changes with the training's draws?
+
 All run on hopper-mixed unless ``TASK`` (an environment's mixed task) is set in the environment, and at the
 idle-mmd experiment's seed 0 (start states, truths, Idle's draws) unless ``SEED`` is. Run from the
 repository root: ``.venv/bin/python scripts/idle_probes.py pool step-0120000 15000``, or ``TASK=halfcheetah-mixed
@@ -63,6 +69,7 @@ import copy
 import os
 import sys
 import time
+from contextlib import contextmanager
 from functools import partial
 
 import numpy as np
@@ -437,12 +444,86 @@ def average_probe(policy_name: str, updates: int, fields: list[str]) -> None:
 
 def resampled_over_marginal(run, net, truth, discount: float, policy) -> float:
     """MMD² of the pairs resampled by ``net`` in E's place, to ``truth``, over the data marginal's."""
-    online, run.idle.evaluator = run.idle.evaluator, net
-    try:
+    with evaluator_swapped(run.idle, net):
         pairs = run.idle.resampled(run.starts, run.pool, policy, run.measuring, discount)
-    finally:
-        run.idle.evaluator = online
     return mmd_squared(run.features(pairs), truth.pairs) / truth.marginal_mmd
+
+
+@contextmanager
+def evaluator_swapped(idle, net):
+    """``idle`` with ``net`` in E's place for the duration."""
+    online, idle.evaluator = idle.evaluator, net
+    try:
+        yield
+    finally:
+        idle.evaluator = online
+
+
+ENSEMBLE = 3
+
+
+def ensemble_probe(policy_name: str, updates: int, fields: list[str]) -> None:
+    """Each of three Idle learners' resampled MMD over the data marginal's, and their logits' mean's."""
+    seed = int(os.environ.get("SEED", "0"))
+    _, real, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.99, 0.9))
+    members = [run] + [member_of(run, seed + 1000 * k) for k in range(1, ENSEMBLE)]
+    nets = [member.idle.evaluator for member in members]
+    policy = partial(run.policy_sample, generator=run.measuring)
+    values = {}  # (discount, "members" or "ensemble") -> ratios
+    for step in range(updates + 1):
+        if step >= updates - 3000 and step % 750 == 0:
+            for d, truth in run.truths.items():
+                alone = [resampled_over_marginal(run, net, truth, d, policy) for net in nets]
+                together = [ensemble_over_marginal(run, nets, truth, d, policy) for _ in range(2)]
+                values.setdefault((d, "members"), []).extend(alone)
+                values.setdefault((d, "ensemble"), []).extend(together)
+                print(
+                    step,
+                    f"g{d:g}",
+                    "members",
+                    *(f"{r:.3f}" for r in alone),
+                    "ensemble",
+                    *(f"{r:.3f}" for r in together),
+                    flush=True,
+                )
+        if step < updates:
+            for member in members:
+                member.idle.update(member.idle.batch(real, member.generator), member.policy_sample, member.generator)
+    for d in run.truths:
+        members_mean, ensemble_mean = np.mean(values[(d, "members")]), np.mean(values[(d, "ensemble")])
+        print(
+            f"g{d:g}: members {members_mean:.3f} ensemble {ensemble_mean:.3f} ratio {ensemble_mean / members_mean:.2f}"
+        )
+
+
+def member_of(run, seed: int) -> IdleRun:
+    """An Idle learner like ``run``'s, its weights and training draws from ``seed``, on ``run``'s start states and
+    pool."""
+    idle = run.idle
+    member = IdleRun(
+        run.real, run.actor, 0.99, run.config, run.starts, run.pool, run.scale, seed, idle.terminated, idle.expert_rows
+    )
+    member.pool = run.pool
+    return member
+
+
+def ensemble_over_marginal(run, nets, truth, discount: float, policy) -> float:
+    """MMD² of the pairs resampled by the mean of ``nets``' logits, to ``truth``, over the data marginal's."""
+    idle = run.idle
+
+    def averaged_probabilities(s, a, pool):
+        s_plus, a_plus = pool.split([idle.obs_dim, idle.act_dim], -1)
+        future, logits = idle._future(s_plus, a_plus), []
+        for net in nets:
+            with evaluator_swapped(idle, net):
+                logits.append(idle._logits_over(s, a, future, pairs_per_pass=idle.hidden_pass_pairs))
+        return torch.softmax(torch.stack(logits).mean(0), 1)
+
+    idle.resampling_probabilities = averaged_probabilities
+    try:
+        return resampled_over_marginal(run, idle.evaluator, truth, discount, policy)
+    finally:
+        del idle.resampling_probabilities
 
 
 @torch.no_grad()
@@ -497,6 +578,8 @@ if __name__ == "__main__":
         nearest_probe(name, int(rest[0]) if rest else 0, int(rest[1]) if len(rest) > 1 else 0)
     elif command == "average":
         average_probe(name, int(rest[0]), rest[1:])
+    elif command == "ensemble":
+        ensemble_probe(name, int(rest[0]), rest[1:])
     elif command == "spread":
         spread_probe(name, int(rest[0]), rest[1:])
     elif command == "floor":
