@@ -196,6 +196,18 @@ def test_idle_mmd_command_writes_its_csv_and_figure(tiny_suite, tmp_path):
     assert (tmp_path / "hopper-mixed.png").stat().st_size > 1000
 
 
+def test_idle_mmd_workers_give_the_rows_of_one_process(tiny_suite, tmp_path):
+    """``--workers 2`` trains the two policies in two processes at once; at one thread each, the CSV is the one
+    process's, byte for byte."""
+    from offirl_bench.cli import main
+
+    small = ["--discount", "0.9", "--generator-loss", "weighted_mle", "--updates", "20", "--eval-every", "10"]
+    for workers in ("1", "2"):
+        command = ["idle-mmd", "--task", "hopper-mixed", *small, "--starts", "15", "--threads", "1"]
+        assert main([*command, "--workers", workers, "--out", str(tmp_path / workers)]) == 0
+    assert (tmp_path / "2" / "hopper-mixed.csv").read_bytes() == (tmp_path / "1" / "hopper-mixed.csv").read_bytes()
+
+
 def test_a_target_copy_of_e_and_a_mixture_generator_keep_the_closed_form():
     """``target_tau < 1`` (``w_c`` from a slow copy of E, as C-learning does) and ``mixture > 1`` (a Gaussian
     mixture generator) must still reach the linear-Gaussian system's occupancy."""

@@ -35,7 +35,9 @@ import csv
 import io
 import itertools
 import json
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -55,7 +57,7 @@ from offirl_bench.nn import load_actor
 from offirl_bench.options import add_overrides_option, add_threads_option, folder, set_threads
 from offirl_bench.results import POLICY_WORKDIR, save_figure_atomically, write_file_atomically
 from offirl_bench.tasks import dataset_env, get_task
-from offirl_bench.threads import ProgressBar
+from offirl_bench.threads import ProgressBar, parse_threads, use_threads
 
 CSV_FIELDS = [
     "policy",
@@ -235,31 +237,27 @@ def run_experiment(
     seed: int,
     out_dir: Path,
     idle_overrides: dict | None = None,
+    workers: int = 1,
+    threads: int | None = 1,
 ) -> Path:
-    """Train Idle for every (policy, discount, generator loss), writing ``<task>.csv`` and ``<task>.png``."""
-    task = get_task(task_id)
-    policies_order = {p["name"]: i for i, p in enumerate(policies)}
-    offline = load_offline_data(task)
-    data, expert_rows = offline.all(), len(offline.expert)
-    state_dims = (idle_overrides or {}).get("state_dims", 0)
-    real, scale, start_index, pool = shared_inputs(data, starts, seed, state_dims)
-    starts_t = torch.as_tensor(data.obs[start_index])
-    rows = []
-    for policy in policies:
-        actor, _ = load_actor(policy["path"])
-        truths = {d: measure_truth(task, data, actor, start_index, d, scale, seed) for d in discounts}
-        for loss in generator_losses:
-            config = IdleConfig(generator_loss=loss, **(idle_overrides or {}))
-            for served in discounts_by_learner(config, discounts):
-                terminated = termination_fn(task.env_id)
-                run = IdleRun(real, actor, max(served), config, starts_t, pool, scale, seed, terminated, expert_rows)
-                desc = f"Idle {policy['name']} g={'/'.join(map(str, served))} {loss}"
-                for point in run.train({d: truths[d].pairs for d in served}, updates, eval_every, desc):
-                    discount = point.pop("discount")
-                    setting = {"policy": policy["name"], "policy_return": policy["return"], "discount": discount}
-                    learner = {"generator_loss": loss, "sample_by": config.sample_by}
-                    rows.append({**setting, **learner, **point, **truth_columns(truths[discount])})
-    rows.sort(key=lambda r: (policies_order[r["policy"]], r["discount"], r["generator_loss"], r["updates"]))
+    """Train Idle for every (policy, discount, generator loss), writing ``<task>.csv`` and ``<task>.png``; with
+    ``workers > 1`` the policies run in that many processes at once, each with ``threads`` torch threads (``None``:
+    ``auto``), and give the same rows as one process with as many threads."""
+    plan = ExperimentPlan(task_id, discounts, generator_losses, updates, eval_every, starts, seed, idle_overrides or {})
+    if workers == 1:
+        inputs = plan.inputs()
+        per_policy = [plan.policy_rows(policy, inputs) for policy in policies]
+    else:
+        spawn = multiprocessing.get_context("spawn")  # a forked torch can hang on its thread pool
+        with ProcessPoolExecutor(
+            workers, mp_context=spawn, initializer=_start_worker, initargs=(plan, threads)
+        ) as pool:
+            per_policy = list(pool.map(_worker_policy_rows, itertools.repeat(plan), policies))
+    order = {p["name"]: i for i, p in enumerate(policies)}
+    rows = sorted(
+        itertools.chain.from_iterable(per_policy),
+        key=lambda r: (order[r["policy"]], r["discount"], r["generator_loss"], r["updates"]),
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"{task_id}.csv"
     text = io.StringIO()
@@ -269,6 +267,87 @@ def run_experiment(
     write_file_atomically(csv_path, text.getvalue())
     plot(rows, out_dir / f"{task_id}.png", task_id)
     return csv_path
+
+
+@dataclass(frozen=True)
+class ExperimentPlan:
+    """What one idle-mmd experiment measures, the same for every policy (so a worker process can take one)."""
+
+    task_id: str
+    discounts: list[float]
+    generator_losses: list[str]
+    updates: int
+    eval_every: int
+    starts: int
+    seed: int
+    idle_overrides: dict
+
+    def inputs(self) -> ExperimentInputs:
+        """``D`` of the task and what every learner shares (:func:`shared_inputs`)."""
+        offline = load_offline_data(get_task(self.task_id))
+        data = offline.all()
+        shared = shared_inputs(data, self.starts, self.seed, self.idle_overrides.get("state_dims", 0))
+        return ExperimentInputs(data, len(offline.expert), *shared)
+
+    def policy_rows(self, policy: dict, inputs: ExperimentInputs) -> list[dict]:
+        """The CSV rows of one policy: its truths, then one Idle learner per generator loss and learnt discount."""
+        task, data = get_task(self.task_id), inputs.data
+        actor, _ = load_actor(policy["path"])
+        truths = {
+            d: measure_truth(task, data, actor, inputs.start_index, d, inputs.scale, self.seed) for d in self.discounts
+        }
+        starts = torch.as_tensor(data.obs[inputs.start_index])
+        rows = []
+        for loss in self.generator_losses:
+            config = IdleConfig(generator_loss=loss, **self.idle_overrides)
+            for served in discounts_by_learner(config, self.discounts):
+                terminated = termination_fn(task.env_id)
+                run = IdleRun(
+                    inputs.real,
+                    actor,
+                    max(served),
+                    config,
+                    starts,
+                    inputs.pool,
+                    inputs.scale,
+                    self.seed,
+                    terminated,
+                    inputs.expert_rows,
+                )
+                desc = f"Idle {policy['name']} g={'/'.join(map(str, served))} {loss}"
+                for point in run.train({d: truths[d].pairs for d in served}, self.updates, self.eval_every, desc):
+                    discount = point.pop("discount")
+                    setting = {"policy": policy["name"], "policy_return": policy["return"], "discount": discount}
+                    learner = {"generator_loss": loss, "sample_by": config.sample_by}
+                    rows.append({**setting, **learner, **point, **truth_columns(truths[discount])})
+        return rows
+
+
+@dataclass
+class ExperimentInputs:
+    """What every learner of one experiment shares: ``D`` itself, its expert rows' count, and
+    :func:`shared_inputs`."""
+
+    data: object
+    expert_rows: int
+    real: dict
+    scale: np.ndarray
+    start_index: np.ndarray
+    pool: torch.Tensor
+
+
+_worker_inputs: ExperimentInputs | None = None
+"""A worker process's inputs, loaded once when it starts."""
+
+
+def _start_worker(plan: ExperimentPlan, threads: int | None) -> None:
+    global _worker_inputs
+    use_threads(threads)
+    _worker_inputs = plan.inputs()
+
+
+def _worker_policy_rows(plan: ExperimentPlan, policy: dict) -> list[dict]:
+    return plan.policy_rows(policy, _worker_inputs)
 
 
 def discounts_by_learner(config: IdleConfig, discounts: list[float]) -> list[list[float]]:
@@ -457,6 +536,13 @@ def register(commands) -> None:
         f"{POLICY_WORKDIR}/<env>) into the suite's datasets/policies/<env>/idle/",
     )
     add_overrides_option(p, "IdleConfig fields for every learner, e.g. --set lr=3e-4 batch_size=512")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="policies trained at a time, each in its own process with --threads torch threads (default 1); "
+        "the rows are those of one process with as many threads",
+    )
     add_threads_option(p)
     p.set_defaults(func=_cmd)
 
@@ -468,8 +554,8 @@ def _cmd(args) -> None:
     if args.pick_from is not None:
         picked = pick_idle_policies(env, args.pick_from)
         return print(f"{env}: " + ", ".join(f"{p['name']} (return {p['return']:.0f})" for p in picked))
-    if args.updates < 1 or args.eval_every < 1 or args.starts < 2 or args.seed < 0:
-        raise UserError("idle-mmd needs --updates and --eval-every >= 1, --starts >= 2 and --seed >= 0")
+    if args.updates < 1 or args.eval_every < 1 or args.starts < 2 or args.seed < 0 or args.workers < 1:
+        raise UserError("idle-mmd needs --updates, --eval-every and --workers >= 1, --starts >= 2 and --seed >= 0")
     if any(not 0 <= d < 1 for d in args.discount):
         raise UserError(f"--discount takes values in [0, 1), got {' '.join(map(str, args.discount))}")
     overrides = parse_overrides(IdleConfig, args.overrides)
@@ -490,6 +576,8 @@ def _cmd(args) -> None:
         args.seed,
         args.out,
         overrides,
+        workers=args.workers,
+        threads=parse_threads(args.threads),
     )
     minutes = (time.perf_counter() - started) / 60
     print(f"wrote {path} and {path.with_suffix('.png')} ({minutes:.1f} min)")
