@@ -36,8 +36,10 @@ import io
 import itertools
 import json
 import multiprocessing
+import signal
 import time
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -49,7 +51,7 @@ from baselines.idle import IdleConfig, check_state_dims, learned_discount, make_
 from baselines.mujoco_state import set_state_from_obs
 from baselines.termination import termination_fn
 from offirl_bench.config import check_config, parse_overrides
-from offirl_bench.data import load_offline_data
+from offirl_bench.data import Transitions, load_offline_data
 from offirl_bench.dataset_builder import suite_datasets_dir
 from offirl_bench.envs import make_env
 from offirl_bench.errors import UserError
@@ -248,11 +250,7 @@ def run_experiment(
         inputs = plan.inputs()
         per_policy = [plan.policy_rows(policy, inputs) for policy in policies]
     else:
-        spawn = multiprocessing.get_context("spawn")  # a forked torch can hang on its thread pool
-        with ProcessPoolExecutor(
-            workers, mp_context=spawn, initializer=_start_worker, initargs=(plan, threads)
-        ) as pool:
-            per_policy = list(pool.map(_worker_policy_rows, itertools.repeat(plan), policies))
+        per_policy = _rows_in_workers(plan, policies, workers, threads)
     order = {p["name"]: i for i, p in enumerate(policies)}
     rows = sorted(
         itertools.chain.from_iterable(per_policy),
@@ -328,12 +326,30 @@ class ExperimentInputs:
     """What every learner of one experiment shares: ``D`` itself, its expert rows' count, and
     :func:`shared_inputs`."""
 
-    data: object
+    data: Transitions
     expert_rows: int
     real: dict
     scale: np.ndarray
     start_index: np.ndarray
     pool: torch.Tensor
+
+
+def _rows_in_workers(plan: ExperimentPlan, policies: list[dict], workers: int, threads: int | None) -> list[list]:
+    """Each policy's rows from a pool of ``workers`` processes; an interrupt stops them at once."""
+    spawn = multiprocessing.get_context("spawn")  # a forked torch can hang on its thread pool
+    pool = ProcessPoolExecutor(workers, mp_context=spawn, initializer=_start_worker, initargs=(plan, threads))
+    try:
+        return list(pool.map(_worker_policy_rows, itertools.repeat(plan), policies))
+    except BrokenProcessPool as exc:
+        raise UserError(f"an idle-mmd worker process died ({exc}); nothing was written, try fewer --workers") from exc
+    except KeyboardInterrupt:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in multiprocessing.active_children():
+            worker.terminate()
+            worker.join()
+        raise
+    finally:
+        pool.shutdown(cancel_futures=True)
 
 
 _worker_inputs: ExperimentInputs | None = None
@@ -342,6 +358,7 @@ _worker_inputs: ExperimentInputs | None = None
 
 def _start_worker(plan: ExperimentPlan, threads: int | None) -> None:
     global _worker_inputs
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers, without a traceback from each
     use_threads(threads)
     _worker_inputs = plan.inputs()
 
