@@ -497,11 +497,20 @@ def ensemble_probe(policy_name: str, updates: int, fields: list[str]) -> None:
 
 
 def member_of(run, seed: int) -> IdleRun:
-    """An Idle learner like ``run``'s, its weights and training draws from ``seed``, on ``run``'s start states and
-    pool."""
+    """An Idle learner like ``run``'s (built for the largest discount it serves, as the experiment builds one), its
+    weights and training draws from ``seed``, on ``run``'s start states and pool."""
     idle = run.idle
     member = IdleRun(
-        run.real, run.actor, 0.99, run.config, run.starts, run.pool, run.scale, seed, idle.terminated, idle.expert_rows
+        run.real,
+        run.actor,
+        max(run.truths),
+        run.config,
+        run.starts,
+        run.pool,
+        run.scale,
+        seed,
+        idle.terminated,
+        idle.expert_rows,
     )
     member.pool = run.pool
     return member
