@@ -77,6 +77,7 @@ import torch
 
 from baselines.experiments.idle_mmd import (
     NEAREST_POOL,
+    ExperimentPlan,
     IdleRun,
     data_marginal_pairs,
     idle_policies,
@@ -117,30 +118,29 @@ def probe_actor(task, policy_name: str):
 
 
 def setup(policy_name: str, overrides: dict, discounts: tuple[float, ...] = (0.9,)):
-    """The experiment's data, start states, pool and the truth of the first of ``discounts`` for one policy of
+    """The experiment's data, kernel scale and the truth of the first of ``discounts`` for one policy of
     ``TASK``'s environment (the kernel on the state dimensions Idle reads, as in the experiment), and an untrained
     IdleRun learning that discount; with more discounts, the truths of all of them in ``run.truths``."""
     task, seed = probe_task(), int(os.environ.get("SEED", "0"))
-    offline = load_offline_data(task)
-    data = offline.all()
-    real, scale, start_index, pool = shared_inputs(data, 200, seed, overrides.get("state_dims", 0))
+    inputs = ExperimentPlan(task.id, list(discounts), [], 0, 0, 200, seed, overrides).inputs()
+    data, real, scale, start_index = inputs.data, inputs.real, inputs.scale, inputs.start_index
     actor = probe_actor(task, policy_name)
     truths = {d: measure_truth(task, data, actor, start_index, d, scale, seed) for d in discounts}
     truth = truths[discounts[0]]
     config = IdleConfig(**{**SETTING, **overrides})
     starts = torch.as_tensor(data.obs[start_index])
     terminated = termination_fn(task.env_id)
-    run = IdleRun(real, actor, discounts[0], config, starts, pool, scale, seed, terminated, len(offline.expert))
+    run = IdleRun(real, actor, discounts[0], config, starts, inputs.pool, scale, seed, terminated, inputs.expert_rows)
     run.truths = truths
     print(f"marginal {truth.marginal_mmd:.4f} reference {truth.reference_mmd:.4f} {config}", flush=True)
-    return data, real, scale, truth, run
+    return data, scale, truth, run
 
 
 def pool_probe(policy_name: str, updates: int, fields: list[str]) -> None:
     """E's resampled MMD against the pool's size, after ``updates`` updates."""
-    data, real, scale, truth, run = setup(policy_name, parse_overrides(IdleConfig, fields))
+    data, scale, truth, run = setup(policy_name, parse_overrides(IdleConfig, fields))
     for _ in range(updates):
-        run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
+        run.update()
     draws = [
         mmd_squared(in_kernel_units(data_marginal_pairs(data, 200, np.random.default_rng(100 + k)), scale), truth.pairs)
         for k in range(5)
@@ -171,9 +171,9 @@ def pool_of(run, data, size: int, seed: int) -> torch.Tensor:
 
 def odds_probe(policy_name: str, fields: list[str]) -> None:
     """E's resampled MMD and the scale of its odds every 1000 updates at batch 1024."""
-    _, real, _, truth, run = setup(policy_name, {"batch_size": 1024, **parse_overrides(IdleConfig, fields)})
+    _, _, truth, run = setup(policy_name, {"batch_size": 1024, **parse_overrides(IdleConfig, fields)})
     policy = partial(run.policy_sample, generator=run.measuring)
-    probe = idle_batch(real, 4096, torch.Generator().manual_seed(5))
+    probe = idle_batch(run.real, 4096, torch.Generator().manual_seed(5))
     w_c = []
     for step in range(12001):
         if step % 1000 == 0:
@@ -196,7 +196,7 @@ def odds_probe(policy_name: str, fields: list[str]) -> None:
                 flush=True,
             )
             w_c = []
-        out = run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
+        out = run.update()
         if "w_c" in out:  # C-learning's bootstrapped odds; td_infonce has none
             w_c.append(out["w_c"].item())
 
@@ -206,7 +206,7 @@ def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
     mask = "mask-sparse" in rest
     fields = [f for f in rest if f != "mask-sparse"]
     overrides = {"batch_size": 1024, "compose_from": 0.9, "sample_by": "resampling"}
-    data, real, scale, truth, run = setup(policy_name, {**overrides, **parse_overrides(IdleConfig, fields)})
+    data, scale, truth, run = setup(policy_name, {**overrides, **parse_overrides(IdleConfig, fields)})
     sparse = np.flatnonzero((np.abs(data.obs) < 1e-8).mean(0) > 0.9)
     dense = np.setdiff1d(np.arange(truth.pairs.shape[1]), sparse)
     if mask:
@@ -234,7 +234,7 @@ def dims_probe(policy_name: str, updates: int, rest: list[str]) -> None:
                 flush=True,
             )
         if step < updates:
-            run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
+            run.update()
 
 
 def mask_sparse_inputs(idle, sparse: np.ndarray) -> None:
@@ -247,7 +247,7 @@ def mask_sparse_inputs(idle, sparse: np.ndarray) -> None:
 
 def marginal_probe(policy_name: str) -> None:
     """MMD² of 20 single data-marginal draws to one truth, and the means of two over the overall mean."""
-    data, _, scale, truth, _ = setup(policy_name, {"sample_by": "resampling"})
+    data, scale, truth, _ = setup(policy_name, {"sample_by": "resampling"})
     draws = np.array(
         [
             mmd_squared(
@@ -421,7 +421,7 @@ def composed_futures(
 
 def average_probe(policy_name: str, updates: int, fields: list[str]) -> None:
     """E's resampled MMD over the data marginal's at g 0.9 and 0.99, from E, its target copy and two slow averages."""
-    _, real, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.9, 0.99))
+    _, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.9, 0.99))
     idle = run.idle
     averages = {factor: copy.deepcopy(idle.evaluator).requires_grad_(False) for factor in (0.001, 0.0003)}
     evaluators = {"E": idle.evaluator, "target": idle._evaluator(target=True)}
@@ -437,7 +437,7 @@ def average_probe(policy_name: str, updates: int, fields: list[str]) -> None:
             ]
             print(step, *(f"{r:.3f}" for r in ratios), flush=True)
         if step < updates:
-            idle.update(idle.batch(real, run.generator), run.policy_sample, run.generator)
+            run.update()
             for factor, net in averages.items():
                 polyak_update(net, idle.evaluator, factor)
 
@@ -465,7 +465,7 @@ ENSEMBLE = 3
 def ensemble_probe(policy_name: str, updates: int, fields: list[str]) -> None:
     """Each of three Idle learners' resampled MMD over the data marginal's, and their logits' mean's."""
     seed = int(os.environ.get("SEED", "0"))
-    _, real, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.99, 0.9))
+    _, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.99, 0.9))
     members = [run] + [member_of(run, seed + 1000 * k) for k in range(1, ENSEMBLE)]
     nets = [member.idle.evaluator for member in members]
     policy = partial(run.policy_sample, generator=run.measuring)
@@ -488,7 +488,7 @@ def ensemble_probe(policy_name: str, updates: int, fields: list[str]) -> None:
                 )
         if step < updates:
             for member in members:
-                member.idle.update(member.idle.batch(real, member.generator), member.policy_sample, member.generator)
+                member.update()
     for d in run.truths:
         members_mean, ensemble_mean = np.mean(values[(d, "members")]), np.mean(values[(d, "ensemble")])
         print(
@@ -547,7 +547,7 @@ SPREAD_DRAWS = 4
 
 def spread_probe(policy_name: str, updates: int, fields: list[str]) -> None:
     """Within-point (measurement) against between-point (learner) spread of the last five points' ratios."""
-    _, real, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.99, 0.9))
+    _, _, _, run = setup(policy_name, parse_overrides(IdleConfig, fields), discounts=(0.99, 0.9))
     values = {}  # (kind, discount) -> one list of draws per point
     for step in range(updates + 1):
         if step >= updates - 3000 and step % 750 == 0:
@@ -558,7 +558,7 @@ def spread_probe(policy_name: str, updates: int, fields: list[str]) -> None:
                     values.setdefault((kind, d), []).append(ratios)
                     print(step, f"g{d:g}", kind, *(f"{r:.3f}" for r in ratios), flush=True)
         if step < updates:
-            run.idle.update(run.idle.batch(real, run.generator), run.policy_sample, run.generator)
+            run.update()
     for (kind, d), points in sorted(values.items()):
         within, between, mean = spread_of(np.array(points))
         print(f"{kind} g{d:g}: mean {mean:.3f} within-point sd {within**0.5:.3f} between-point sd {between**0.5:.3f}")

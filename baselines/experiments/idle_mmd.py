@@ -434,6 +434,10 @@ class IdleRun:
         """``concat(s+, a+)`` in the units of the MMD's kernel."""
         return in_kernel_units(torch.cat(pairs, -1).numpy(), self.scale)
 
+    def update(self) -> dict[str, torch.Tensor]:
+        """One Idle update on a batch of ``D``, from training's draws."""
+        return self.idle.update(self.idle.batch(self.real, self.generator), self.policy_sample, self.generator)
+
     def train(self, truths: dict[float, np.ndarray], updates: int, eval_every: int, desc: str) -> list[dict]:
         """``updates`` Idle updates, with a measurement per discount at 0 and every ``eval_every``."""
         points = []
@@ -442,7 +446,7 @@ class IdleRun:
             if step % eval_every == 0:
                 points += [{"discount": d, "updates": step, **self.measure(truth, d)} for d, truth in truths.items()]
             if step < updates:
-                self.idle.update(self.idle.batch(self.real, self.generator), self.policy_sample, self.generator)
+                self.update()
                 bar.update(1)
         bar.close()
         return points
