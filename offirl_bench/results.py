@@ -182,7 +182,7 @@ CPU_FEATURES = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 def machine_facts(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
     """What a run's wall time was measured on: the CPU's model, its logical CPUs, which of :data:`CPU_FEATURES` it
     has, and torch's threads when this is called (``--threads auto`` may change them later). The shared machines
-    this suite is timed on change CPU from day to day: the standard learner update has measured 24-49 updates/s at
+    this suite is timed on change CPU from day to day: the standard learner update has measured 24-55 updates/s at
     two quiet threads on different days, and bfloat16 runs 1.6x faster than float32 on one CPU and 10x slower on
     another (README, ``offirl-bench bench``)."""
     import torch
