@@ -172,11 +172,13 @@ class ComboConfig:
     50k to 100k updates and ended at 101.9. ORIL (hopper-mixed) ended at 7.9 / 106.4 / 99.7 over seeds 0-2,
     and its long curve held the expert's level from 100k. One ORIL run took 41.2 minutes on 2 quiet cores. The
     old standard (20k updates, uniform real rows, plain critics) left every curve short of its level. Those figures
-    are on the earlier (torch-arithmetic) datasets. On the portable ones, COMBO on hopper-medium ended at 57.0 /
-    10.1 / -0.3 over seeds 0-2 (best 104.5 / 79.0 / 37.9; now ``leaderboard/diagnostics/combo-uniform-starts/``),
-    swinging between neighbouring curve points as the learned-cost agents do, and seed 2 alone took 49.3 minutes
-    on 2 quiet cores. On its final
-    policy, which falls after 12 steps, the critics read 252-379 where the realised return is 7 to -0.65
+    are on the earlier (torch-arithmetic) datasets. On the portable ones, CAMERON's seed 0 at this standard,
+    carried on to 200k (``leaderboard/curves/``, session 52), averaged 65.4 over its curve points at 105-200k
+    against 52.5 at 55-100k, so by the rule written before it ran it had flattened by 100k. And COMBO on
+    hopper-medium ended at 57.0 / 10.1 / -0.3 over seeds 0-2 (best 104.5 / 79.0 / 37.9; now
+    ``leaderboard/diagnostics/combo-uniform-starts/``), swinging between neighbouring curve points as the
+    learned-cost agents do, and seed 2 alone took 49.3 minutes on 2 quiet cores. On its final policy, which falls
+    after 12 steps, the critics read 252-379 where the realised return is 7 to -0.65
     (``baselines.experiments.critic_on_policy``).
 
     On Ant the ``standard`` budget also sets ``dynamics.nll_beta=0.5`` (beta-NLL; a per-environment setting, as
